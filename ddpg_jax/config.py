@@ -1,0 +1,190 @@
+"""The one configuration of a DDPG run.
+
+A frozen dataclass drives the CLI (each field's docstring is its ``--help`` text),
+TOML config files, checkpoints and the logged hyperparameters. Nothing reads a
+hyperparameter from anywhere else.
+
+The defaults of the algorithm's hyperparameters are the original tutorial's table
+(γ 0.99, τ 0.005, actor lr 1e-4, critic lr 1e-3, batch 128, buffer 100 000, hidden
+256, OU θ 0.15 σ 0.2 μ 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+NoiseKind = Literal["ou", "gaussian"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Hyperparameters and run settings of one DDPG run."""
+
+    env_id: str = "Pendulum-v1"
+    """Gymnasium environment id (a continuous Box action space is required)."""
+    seed: int = 0
+    """Integer seed from which every key and the environment's RNG are derived."""
+    total_steps: int = 20_000
+    """Number of environment steps to train for."""
+    warmup_steps: int = 0
+    """Initial environment steps that take uniformly random actions instead of the policy."""
+    learning_starts: int = 128
+    """Updates start once the buffer holds this many transitions (the tutorial: one batch)."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    tau: float = 0.005
+    """Polyak coefficient τ of the soft target updates, in (0, 1]."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    batch_size: int = 128
+    """Transitions per update."""
+    buffer_size: int = 100_000
+    """Capacity of the replay buffer."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Widths of the hidden layers of both the actor and the critic."""
+    noise: NoiseKind = "ou"
+    """Exploration noise added to the actor's [-1, 1] output: Ornstein-Uhlenbeck or Gaussian."""
+    noise_scale: float = 0.2
+    """σ of the exploration noise (OU σ, or the Gaussian's standard deviation)."""
+    ou_theta: float = 0.15
+    """Mean-reversion rate θ of the Ornstein-Uhlenbeck noise."""
+    ou_mu: float = 0.0
+    """Long-run mean μ of the Ornstein-Uhlenbeck noise."""
+    bootstrap_on_truncation: bool = True
+    """Bootstrap through time-limit truncations; False stores done = terminated or truncated, as the tutorial."""
+    eval_every: int = 1_000
+    """Run a deterministic evaluation every this many environment steps (0: only at the end)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation."""
+    eval_seed: int = 10_000
+    """Evaluation episode i starts from reset(seed=eval_seed + i)."""
+    log_every: int = 1_000
+    """Write the latest losses to metrics.jsonl every this many environment steps."""
+
+    def __post_init__(self) -> None:
+        _check_types(self)
+        _positive(self, "total_steps", "batch_size", "buffer_size", "eval_episodes", "log_every")
+        _non_negative(self, "warmup_steps", "eval_every", "seed", "eval_seed")
+        _positive(self, "actor_lr", "critic_lr", "noise_scale")
+        _non_negative(self, "ou_theta")
+        _finite(self, "ou_mu")
+        if not 1 <= self.learning_starts:
+            _fail(self, "learning_starts", "an integer >= 1")
+        if not 0.0 <= self.gamma <= 1.0:
+            _fail(self, "gamma", "a number in [0, 1]")
+        if not 0.0 < self.tau <= 1.0:
+            _fail(self, "tau", "a number in (0, 1]")
+        if self.batch_size > self.buffer_size:
+            raise ValueError(
+                f"batch_size={self.batch_size!r} is larger than buffer_size={self.buffer_size!r}; "
+                "allowed: batch_size <= buffer_size"
+            )
+        if self.learning_starts > self.buffer_size:
+            raise ValueError(
+                f"learning_starts={self.learning_starts!r} is larger than buffer_size="
+                f"{self.buffer_size!r}; allowed: learning_starts <= buffer_size"
+            )
+        if len(self.hidden_sizes) == 0 or any(h < 1 for h in self.hidden_sizes):
+            _fail(self, "hidden_sizes", "a non-empty list of positive integers")
+        if self.ou_theta > 2.0:
+            # Euler steps of dx = θ(μ - x) diverge for θ > 2.
+            _fail(self, "ou_theta", "a number in [0, 2]")
+
+    def replace(self, **changes: Any) -> Config:
+        """Returns a copy with ``changes`` applied (and validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON/TOML-friendly dict of every field."""
+        d = dataclasses.asdict(self)
+        d["hidden_sizes"] = list(self.hidden_sizes)
+        return d
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], *, source: str = "config") -> Config:
+        """Builds a validated config from a mapping; unknown keys are an error."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(
+                f"{source}: unknown field {unknown[0]!r}; allowed fields: {', '.join(sorted(names))}"
+            )
+        values = dict(values)
+        if isinstance(values.get("hidden_sizes"), list):
+            values["hidden_sizes"] = tuple(values["hidden_sizes"])
+        return cls(**values)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Config:
+        """Loads a config from a TOML file of ``field = value`` lines (a [ddpg] table also works)."""
+        path = Path(path)
+        try:
+            with path.open("rb") as f:
+                data = tomllib.load(f)
+        except FileNotFoundError:
+            raise ValueError(f"config file {str(path)!r} does not exist") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+        if set(data) == {"ddpg"} and isinstance(data["ddpg"], dict):
+            data = data["ddpg"]
+        return cls.from_dict(data, source=f"config file {str(path)!r}")
+
+
+def _fail(cfg: Config, name: str, allowed: str) -> None:
+    raise ValueError(f"{name}={getattr(cfg, name)!r} is invalid; allowed: {allowed}")
+
+
+def _check_types(cfg: Config) -> None:
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        default = f.default
+        if f.name == "noise":
+            if value not in get_args(NoiseKind):
+                _fail(cfg, f.name, " or ".join(repr(k) for k in get_args(NoiseKind)))
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                _fail(cfg, f.name, "true or false")
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                _fail(cfg, f.name, "an integer")
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                _fail(cfg, f.name, "a number")
+            if not math.isfinite(value):
+                _fail(cfg, f.name, "a finite number")
+            object.__setattr__(cfg, f.name, float(value))
+        elif isinstance(default, str):
+            if not isinstance(value, str) or not value:
+                _fail(cfg, f.name, "a non-empty string")
+        elif f.name == "hidden_sizes":
+            if not isinstance(value, (tuple, list)) or not all(
+                isinstance(h, int) and not isinstance(h, bool) for h in value
+            ):
+                _fail(cfg, f.name, "a list of positive integers")
+            object.__setattr__(cfg, f.name, tuple(value))
+
+
+def _positive(cfg: Config, *names: str) -> None:
+    for name in names:
+        if not getattr(cfg, name) > 0:
+            kind = "an integer" if isinstance(getattr(cfg, name), int) else "a number"
+            _fail(cfg, name, f"{kind} > 0")
+
+
+def _non_negative(cfg: Config, *names: str) -> None:
+    for name in names:
+        if not getattr(cfg, name) >= 0:
+            kind = "an integer" if isinstance(getattr(cfg, name), int) else "a number"
+            _fail(cfg, name, f"{kind} >= 0")
+
+
+def _finite(cfg: Config, *names: str) -> None:
+    for name in names:
+        if not math.isfinite(getattr(cfg, name)):
+            _fail(cfg, name, "a finite number")

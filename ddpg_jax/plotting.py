@@ -1,0 +1,67 @@
+"""Learning curves as PNGs: episode returns (raw and moving average) and evaluations."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ddpg_jax.runlog import read_metrics  # noqa: E402
+
+
+def moving_average(x: Sequence[float], window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` values (shorter at the start, never empty)."""
+    x = np.asarray(x, np.float64)
+    if x.size == 0:
+        return x
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    n = np.arange(1, x.size + 1)
+    lo = np.maximum(n - window, 0)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def plot_runs(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    window: int = 10,
+    labels: Sequence[str] | None = None,
+) -> Path:
+    """Plots one or more runs: left, training episode returns (faint raw, moving average);
+    right, the deterministic evaluation's mean return (± std) against env steps."""
+    fig, (ax_train, ax_eval) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for i, run_dir in enumerate(run_dirs):
+        records = read_metrics(run_dir)
+        label = labels[i] if labels else Path(run_dir).name
+        color = f"C{i % 10}"
+        episodes = [r for r in records if r["kind"] == "episode"]
+        evals = [r for r in records if r["kind"] == "eval"]
+        if episodes:
+            steps = [r["step"] for r in episodes]
+            returns = [r["return"] for r in episodes]
+            ax_train.plot(steps, returns, color=color, alpha=0.25, lw=0.8)
+            ax_train.plot(steps, moving_average(returns, window), color=color, label=label)
+        if evals:
+            steps = np.array([r["step"] for r in evals])
+            mean = np.array([r["mean_return"] for r in evals])
+            std = np.array([r["std_return"] for r in evals])
+            ax_eval.plot(steps, mean, color=color, marker="o", ms=3, label=label)
+            ax_eval.fill_between(steps, mean - std, mean + std, color=color, alpha=0.15)
+    ax_train.set(xlabel="environment steps", ylabel="episode return",
+                 title=f"Training episodes (faint: raw; line: moving average of {window})")
+    ax_eval.set(xlabel="environment steps", ylabel="mean return (± std)",
+                title="Deterministic evaluation")
+    for ax in (ax_train, ax_eval):
+        ax.grid(alpha=0.3)
+        if len(run_dirs) <= 10:
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

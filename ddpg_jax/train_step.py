@@ -1,0 +1,197 @@
+"""The fused train step: one jitted call per environment step.
+
+``step(state, packed) -> (state, next_action, losses)`` adds the transition the
+environment just produced, samples a batch, updates the agent (once the buffer holds
+``learning_starts`` items), and returns the next exploratory action. Both the host loop
+and an on-device loop drive this same function; neither re-implements the algorithm.
+
+To keep the per-step host overhead small, the step takes one flat float32 vector
+(see ``pack``) instead of a pytree of small arrays, and the caller donates ``state``
+so that the replay buffer is updated in place rather than copied.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddpg_jax.agent import Agent, AgentState, Batch, make_agent
+from ddpg_jax.config import Config
+from ddpg_jax.noise import Noise, make_noise
+from ddpg_jax.replay.ring import RingBuffer, RingState, Transition, make_ring_buffer
+
+
+class TrainState(NamedTuple):
+    """The whole state of a training run that lives on the device."""
+
+    agent: AgentState
+    buffer: RingState
+    noise: jax.Array
+    key: jax.Array
+    env_steps: jax.Array  # int32 [], transitions added so far
+
+
+class Losses(NamedTuple):
+    """The last update's scalars (zeros before updates start)."""
+
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array
+
+
+class TrainStep(NamedTuple):
+    """``init(key) -> TrainState``; ``first_action(state, obs) -> (state, action)``;
+    ``step(state, packed) -> (state, action, Losses)``; ``pack(...)`` builds ``packed``.
+
+    None of them is jitted: the caller jits (``donate_argnums=0``)."""
+
+    init: Any
+    first_action: Any
+    step: Any
+    pack: Any
+    agent: Agent
+    buffer: RingBuffer
+    noise: Noise
+
+
+def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> TrainStep:
+    """Builds the fused DDPG train step for one environment's sizes.
+
+    Args:
+      config: the run's config.
+      obs_dim: size of a flat observation.
+      act_dim: size of a flat action.
+      dtype: float dtype of parameters, buffer and noise.
+    """
+    agent = make_agent(config, obs_dim, act_dim, dtype)
+    buffer = make_ring_buffer(config.buffer_size)
+    noise = make_noise(config, act_dim)
+    gamma = config.gamma
+    batch_size = config.batch_size
+    learning_starts = config.learning_starts
+    warmup_steps = config.warmup_steps
+    bootstrap_on_truncation = config.bootstrap_on_truncation
+
+    # Layout of the packed per-step input vector.
+    o, a = obs_dim, act_dim
+    sl_obs = slice(0, o)
+    sl_action = slice(o, o + a)
+    i_reward = o + a
+    sl_next = slice(o + a + 1, 2 * o + a + 1)
+    i_term = 2 * o + a + 1
+    i_trunc = i_term + 1
+    sl_policy = slice(i_trunc + 1, i_trunc + 1 + o)
+    packed_size = i_trunc + 1 + o
+
+    def init(key: jax.Array) -> TrainState:
+        agent_key, run_key = jax.random.split(key)
+        example = Transition(
+            obs=jnp.zeros((obs_dim,), dtype),
+            action=jnp.zeros((act_dim,), dtype),
+            reward=jnp.zeros((), dtype),
+            next_obs=jnp.zeros((obs_dim,), dtype),
+            terminated=jnp.zeros((), dtype),
+        )
+        return TrainState(
+            agent=agent.init(agent_key),
+            buffer=buffer.init(example),
+            noise=noise.init(dtype),
+            key=run_key,
+            env_steps=jnp.zeros((), jnp.int32),
+        )
+
+    def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
+        """Host side: one flat vector for ``step``. ``policy_obs`` is the observation the
+        next action is for (``next_obs``, or the reset observation after an episode end)."""
+        out = np.empty((packed_size,), np.dtype(dtype))
+        out[sl_obs] = obs
+        out[sl_action] = action
+        out[i_reward] = reward
+        out[sl_next] = next_obs
+        out[i_term] = terminated
+        out[i_trunc] = truncated
+        out[sl_policy] = policy_obs
+        return out
+
+    def explore(key, actor_params, obs, noise_state, env_steps):
+        noise_key, random_key = jax.random.split(key)
+        eps, noise_state = noise.sample(noise_key, noise_state)
+        policy = jnp.clip(agent.act(actor_params, obs) + eps, -1.0, 1.0)
+        uniform = jax.random.uniform(random_key, policy.shape, policy.dtype, -1.0, 1.0)
+        action = jnp.where(env_steps < warmup_steps, uniform, policy)
+        return action, noise_state
+
+    def first_action(state: TrainState, obs: jax.Array):
+        """The action for the first observation of the run (nothing to add or learn yet)."""
+        key, act_key = jax.random.split(state.key)
+        noise_state = noise.reset(state.noise)
+        action, noise_state = explore(
+            act_key, state.agent.actor_params, jnp.asarray(obs, dtype), noise_state, state.env_steps
+        )
+        return state._replace(noise=noise_state, key=key), action
+
+    def learn(key, agent_state: AgentState, buffer_state: RingState):
+        sample = buffer.sample(key, buffer_state, batch_size)
+        exp = sample.experience
+        batch = Batch(
+            obs=exp.obs,
+            action=exp.action,
+            reward=exp.reward,
+            next_obs=exp.next_obs,
+            discount=gamma * (1.0 - exp.terminated),
+        )
+        agent_state, info = agent.update(agent_state, batch, sample.weights)
+        return agent_state, Losses(info.critic_loss, info.actor_loss, info.q_mean)
+
+    def skip(key, agent_state: AgentState, buffer_state: RingState):
+        zero = jnp.zeros((), dtype)
+        return agent_state, Losses(zero, zero, zero)
+
+    def step(state: TrainState, packed: jax.Array):
+        """Adds one transition, learns from a batch, and picks the next action.
+
+        Args:
+          state: the run's state (donate it).
+          packed: ``[2 * obs_dim + act_dim + 3 + obs_dim]`` from ``pack``.
+
+        Returns:
+          ``(new_state, action: [act_dim] in [-1, 1], Losses)``.
+        """
+        packed = packed.astype(dtype)
+        terminated = packed[i_term]
+        truncated = packed[i_trunc]
+        # Truncation is a time limit, not an end of the task: bootstrap through it
+        # unless the config asks for the tutorial's done = terminated or truncated.
+        stop = terminated if bootstrap_on_truncation else jnp.maximum(terminated, truncated)
+        transition = Transition(
+            obs=packed[sl_obs],
+            action=packed[sl_action],
+            reward=packed[i_reward],
+            next_obs=packed[sl_next],
+            terminated=stop,
+        )
+        buffer_state = buffer.add(state.buffer, transition)
+        env_steps = state.env_steps + 1
+        key, learn_key, act_key = jax.random.split(state.key, 3)
+
+        agent_state, losses = jax.lax.cond(
+            buffer_state.size >= learning_starts,
+            learn,
+            skip,
+            learn_key,
+            state.agent,
+            buffer_state,
+        )
+
+        episode_start = jnp.maximum(terminated, truncated) > 0
+        noise_state = jnp.where(episode_start, noise.reset(state.noise), state.noise)
+        action, noise_state = explore(
+            act_key, agent_state.actor_params, packed[sl_policy], noise_state, env_steps
+        )
+        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps)
+        return new_state, action, losses
+
+    return TrainStep(init, first_action, step, pack, agent, buffer, noise)
