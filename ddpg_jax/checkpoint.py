@@ -71,6 +71,8 @@ def read_header(path: str | Path) -> dict[str, Any]:
 def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, dict[str, Any]]:
     """Loads a checkpoint into the structure of ``template``.
 
+    ``template`` may hold arrays or ``jax.ShapeDtypeStruct`` leaves (``jax.eval_shape``).
+
     Returns:
       ``(state, header)``; state has template's structure, shapes and dtypes.
 
@@ -79,7 +81,11 @@ def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, dict[str, Any
         or leaves that do not match the template (e.g. other network sizes).
     """
     path = Path(path)
-    expected = _flatten(template)
+    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
+    expected = {
+        jax.tree_util.keystr(p): (tuple(np.shape(leaf)), np.dtype(leaf.dtype))
+        for p, leaf in leaves_with_path
+    }
     with _open(path) as npz:
         header = _header(path, npz)
         names = set(npz.files) - {_HEADER}
@@ -89,18 +95,17 @@ def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, dict[str, Any
             which = f"missing {missing[0]}" if missing else f"unexpected {unexpected[0]}"
             raise CheckpointError(f"checkpoint {str(path)!r} does not match this config: {which}")
         loaded = {}
-        for name, ref in expected.items():
+        for name, (shape, dtype) in expected.items():
             try:
                 arr = npz[name]
             except Exception as e:  # zip CRC errors, truncated members
                 raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: {name}: {e}") from None
-            if arr.shape != ref.shape or arr.dtype != ref.dtype:
+            if arr.shape != shape or arr.dtype != dtype:
                 raise CheckpointError(
                     f"checkpoint {str(path)!r} does not match this config: {name} is "
-                    f"{arr.dtype}{list(arr.shape)}, expected {ref.dtype}{list(ref.shape)}"
+                    f"{arr.dtype}{list(arr.shape)}, expected {dtype}{list(shape)}"
                 )
             loaded[name] = arr
-    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
     leaves = [loaded[jax.tree_util.keystr(p)] for p, _ in leaves_with_path]
     return jax.tree_util.tree_unflatten(treedef, leaves), header
 

@@ -17,13 +17,13 @@ from typing import Any
 import jax
 import numpy as np
 
-from ddpg_jax.checkpoint import save_checkpoint
+from ddpg_jax.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ddpg_jax.config import Config
 from ddpg_jax.envs import make_env, scale_action
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.runlog import RunLog
-from ddpg_jax.train_step import make_train_step
+from ddpg_jax.train_step import TrainState, TrainStep, make_train_step
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoint.npz",
              "rewards.png", "timing.json")
@@ -191,3 +191,31 @@ def train(
               "note": "wall-clock time of the training loop, evaluations included"}
     (run_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return {**final, "steps_per_second": timing["steps_per_second"], "run_dir": str(run_dir)}
+
+
+def load_run(run_dir: str | Path) -> tuple[Config, TrainStep, TrainState]:
+    """Loads a finished run's config and checkpointed state.
+
+    Raises:
+      ValueError: a missing or invalid ``config.json``, or a bad checkpoint.
+    """
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.json"
+    if not config_path.exists():
+        raise ValueError(f"run_dir={str(run_dir)!r} holds no config.json; not a ddpg_jax run directory")
+    try:
+        values = json.loads(config_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{str(config_path)!r} is not valid JSON: {e}") from None
+    config = Config.from_dict(values, source=str(config_path))
+    env, spec = make_env(config.env_id)
+    env.close()
+    ts = make_train_step(config, spec.obs_dim, spec.act_dim)
+    template = jax.eval_shape(ts.init, jax.random.PRNGKey(0))
+    state, header = load_checkpoint(run_dir / "checkpoint.npz", template)
+    if header.get("config") != config.to_dict():
+        raise CheckpointError(
+            f"checkpoint {str(run_dir / 'checkpoint.npz')!r} was written with another config "
+            f"than {str(config_path)!r}"
+        )
+    return config, ts, state

@@ -1,0 +1,147 @@
+"""``ddpg-jax``: a thin command line over the library.
+
+Each subcommand parses its arguments, calls one library function and prints. Invalid
+input (a config value, an environment, a run directory, a checkpoint) ends with one
+line on stderr that names what is wrong, and exit status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from ddpg_jax.config import Config
+
+COMMANDS = {
+    "train": "train DDPG and write a run directory",
+    "evaluate": "evaluate a run's checkpoint deterministically (optionally render a video)",
+    "plot": "plot the learning curves of one or more runs",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    """Train DDPG and write a run directory (config.json, metrics.jsonl, episodes.csv,
+    eval.json, checkpoint.npz, rewards.png, timing.json)."""
+
+    cfg: Annotated[Config, tyro.conf.OmitArgPrefixes, tyro.conf.arg(name="")]
+    config: Path | None = None
+    """TOML file of config fields (field = value); flags given on the command line override it."""
+    run_dir: Path | None = None
+    """Where to write the run (default: runs/ENV_ID-seedSEED)."""
+    overwrite: bool = False
+    """Replace an earlier run's files in --run-dir."""
+    progress: bool = True
+    """Show a progress bar when stderr is a terminal."""
+
+
+def _train(argv: list[str]) -> int:
+    from ddpg_jax.loop import train
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", type=Path, default=None)
+    known, _ = pre.parse_known_args(argv)
+    base = Config.from_toml(known.config) if known.config else Config()
+    args = tyro.cli(
+        TrainArgs, default=TrainArgs(cfg=base, config=known.config), args=argv,
+        prog="ddpg-jax train",
+    )
+    result = train(
+        args.cfg, args.run_dir, overwrite=args.overwrite,
+        progress=None if args.progress else False,
+    )
+    print(
+        f"final eval: {result['mean_return']:.1f} ± {result['std_return']:.1f} over "
+        f"{args.cfg.eval_episodes} episodes; {result['steps_per_second']:.0f} env steps/s; "
+        f"wrote {result['run_dir']}"
+    )
+    return 0
+
+
+def _evaluate(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"])
+    parser.add_argument("run_dir", type=Path, help="a run directory written by `ddpg-jax train`")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
+    parser.add_argument("--eval-seed", type=int, default=None, help="episode i starts from reset(seed=S+i) (default: the run's eval_seed)")
+    parser.add_argument("--video", type=Path, default=None, help="also render one episode to this .gif or .mp4")
+    parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    args = parser.parse_args(argv)
+    if args.episodes is not None and args.episodes < 1:
+        raise ValueError(f"episodes={args.episodes!r} is invalid; allowed: an integer >= 1")
+
+    import jax
+
+    from ddpg_jax.evaluate import evaluate, render_video
+    from ddpg_jax.loop import load_run
+
+    config, ts, state = load_run(args.run_dir)
+    act = jax.jit(ts.agent.act)
+
+    def policy(obs):
+        return act(state.agent.actor_params, obs)
+
+    episodes = args.episodes or config.eval_episodes
+    seed = config.eval_seed if args.eval_seed is None else args.eval_seed
+    result = evaluate(policy, config.env_id, episodes, seed)
+    if args.video:
+        result["video"] = str(render_video(policy, config.env_id, args.video, seed=seed))
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{config.env_id}, {episodes} episodes from seed {seed}")
+        for key in ("mean_return", "std_return", "upright_share", "mean_abs_torque", "mean_steps"):
+            if key in result:
+                print(f"  {key:<16} {result[key]:10.3f}")
+        if args.video:
+            print(f"  video            {result['video']}")
+    return 0
+
+
+def _plot(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="ddpg-jax plot", description=COMMANDS["plot"])
+    parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
+    parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes")
+    args = parser.parse_args(argv)
+    if args.window < 1:
+        raise ValueError(f"window={args.window!r} is invalid; allowed: an integer >= 1")
+    from ddpg_jax.plotting import plot_runs
+
+    print(f"wrote {plot_runs(args.run_dirs, args.out, window=args.window)}")
+    return 0
+
+
+def _usage() -> str:
+    lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)", "", "commands:"]
+    lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot}
+    if command not in handlers:
+        print(f"ddpg-jax: unknown command {command!r}; allowed: {', '.join(handlers)}", file=sys.stderr)
+        return 2
+    try:
+        return handlers[command](rest)
+    except ValueError as e:  # config, environment, run-dir and checkpoint errors
+        print(f"ddpg-jax {command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ddpg-jax {command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
