@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 NoiseKind = Literal["ou", "gaussian"]
+BufferKind = Literal["uniform", "prioritized"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +68,20 @@ class Config:
     log_every: int = 1_000
     """Write the latest losses to metrics.jsonl every this many environment steps."""
 
+    # Replay: prioritized sampling and n-step returns (ddpg_jax/replay/).
+    buffer: BufferKind = "uniform"
+    """Replay sampling: uniform, or prioritized (proportional PER, Schaul et al. 2016)."""
+    n_step: int = 1
+    """n of the n-step returns, cut at episode ends (1: one-step TD targets)."""
+    per_alpha: float = 0.6
+    """PER α: items are drawn with probability p^α / Σ p^α (0: uniform)."""
+    per_beta0: float = 0.4
+    """PER β at the first update; importance weights are (N·P(i))^-β / max_batch w."""
+    per_beta_steps: int = 20_000
+    """PER β rises linearly from per_beta0 to 1 over this many updates."""
+    per_eps: float = 1e-6
+    """PER ε: an item's priority is |TD error| + ε, so none falls to 0."""
+
     def __post_init__(self) -> None:
         _check_types(self)
         _positive(self, "total_steps", "batch_size", "buffer_size", "eval_episodes", "log_every")
@@ -95,6 +110,7 @@ class Config:
         if self.ou_theta > 2.0:
             # Euler steps of dx = θ(μ - x) diverge for θ > 2.
             _fail(self, "ou_theta", "a number in [0, 2]")
+        _check_replay(self)
 
     def replace(self, **changes: Any) -> Config:
         """Returns a copy with ``changes`` applied (and validated)."""
@@ -147,6 +163,9 @@ def _check_types(cfg: Config) -> None:
         if f.name == "noise":
             if value not in get_args(NoiseKind):
                 _fail(cfg, f.name, " or ".join(repr(k) for k in get_args(NoiseKind)))
+        elif f.name == "buffer":
+            if value not in get_args(BufferKind):
+                _fail(cfg, f.name, " or ".join(repr(k) for k in get_args(BufferKind)))
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 _fail(cfg, f.name, "true or false")
@@ -168,6 +187,25 @@ def _check_types(cfg: Config) -> None:
             ):
                 _fail(cfg, f.name, "a list of positive integers")
             object.__setattr__(cfg, f.name, tuple(value))
+
+
+def _check_replay(cfg: Config) -> None:
+    if not 1 <= cfg.n_step:
+        _fail(cfg, "n_step", "an integer >= 1")
+    if cfg.n_step > cfg.buffer_size:
+        raise ValueError(
+            f"n_step={cfg.n_step!r} is larger than buffer_size={cfg.buffer_size!r}; "
+            "allowed: n_step <= buffer_size"
+        )
+    if not cfg.per_alpha >= 0.0:
+        _fail(cfg, "per_alpha", "a number >= 0")
+    if not 0.0 <= cfg.per_beta0 <= 1.0:
+        _fail(cfg, "per_beta0", "a number in [0, 1]")
+    if not cfg.per_beta_steps >= 1:
+        _fail(cfg, "per_beta_steps", "an integer >= 1")
+    if not cfg.per_eps > 0.0:
+        # A priority of 0 is never drawn again, so its TD error could never be refreshed.
+        _fail(cfg, "per_eps", "a number > 0")
 
 
 def _positive(cfg: Config, *names: str) -> None:

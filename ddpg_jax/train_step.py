@@ -8,6 +8,12 @@ and an on-device loop drive this same function; neither re-implements the algori
 To keep the per-step host overhead small, the step takes one flat float32 vector
 (see ``pack``) instead of a pytree of small arrays, and the caller donates ``state``
 so that the replay buffer is updated in place rather than copied.
+
+The buffer is ``replay.make_buffer(config)``: uniform or prioritized, with n-step
+returns assembled at sample time. The batch's reward, bootstrap ``discount`` and next
+observation come from the buffer's n-step transitions, the critic loss is weighted by
+the sample's importance weights (ones for uniform), and after each update the sampled
+slots get priorities ``|δ| + per_eps`` (a no-op for uniform).
 """
 
 from __future__ import annotations
@@ -21,14 +27,16 @@ import numpy as np
 from ddpg_jax.agent import Agent, AgentState, Batch, make_agent
 from ddpg_jax.config import Config
 from ddpg_jax.noise import Noise, make_noise
-from ddpg_jax.replay.ring import RingBuffer, RingState, Transition, make_ring_buffer
+from ddpg_jax.replay.buffer import make_buffer
+from ddpg_jax.replay.ring import Transition
+from ddpg_jax.replay.uniform import Buffer
 
 
 class TrainState(NamedTuple):
     """The whole state of a training run that lives on the device."""
 
     agent: AgentState
-    buffer: RingState
+    buffer: Any  # the buffer's state: RingState (uniform) or PrioritizedState
     noise: jax.Array
     key: jax.Array
     env_steps: jax.Array  # int32 [], transitions added so far
@@ -53,7 +61,7 @@ class TrainStep(NamedTuple):
     step: Any
     pack: Any
     agent: Agent
-    buffer: RingBuffer
+    buffer: Buffer
     noise: Noise
 
 
@@ -67,9 +75,9 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
       dtype: float dtype of parameters, buffer and noise.
     """
     agent = make_agent(config, obs_dim, act_dim, dtype)
-    buffer = make_ring_buffer(config.buffer_size)
+    buffer = make_buffer(config)
     noise = make_noise(config, act_dim)
-    gamma = config.gamma
+    per_eps = config.per_eps
     batch_size = config.batch_size
     learning_starts = config.learning_starts
     warmup_steps = config.warmup_steps
@@ -94,6 +102,7 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
             reward=jnp.zeros((), dtype),
             next_obs=jnp.zeros((obs_dim,), dtype),
             terminated=jnp.zeros((), dtype),
+            episode_end=jnp.zeros((), dtype),
         )
         return TrainState(
             agent=agent.init(agent_key),
@@ -133,22 +142,26 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
         )
         return state._replace(noise=noise_state, key=key), action
 
-    def learn(key, agent_state: AgentState, buffer_state: RingState):
-        sample = buffer.sample(key, buffer_state, batch_size)
+    def learn(key, agent_state: AgentState, buffer_state):
+        # step = updates done so far: it drives the prioritized buffer's β schedule.
+        sample = buffer.sample(key, buffer_state, batch_size, agent_state.step)
         exp = sample.experience
         batch = Batch(
             obs=exp.obs,
             action=exp.action,
             reward=exp.reward,
             next_obs=exp.next_obs,
-            discount=gamma * (1.0 - exp.terminated),
+            discount=exp.discount,
         )
         agent_state, info = agent.update(agent_state, batch, sample.weights)
-        return agent_state, Losses(info.critic_loss, info.actor_loss, info.q_mean)
+        losses = Losses(info.critic_loss, info.actor_loss, info.q_mean)
+        return agent_state, losses, sample.indices, jnp.abs(info.td_error) + per_eps
 
-    def skip(key, agent_state: AgentState, buffer_state: RingState):
+    def skip(key, agent_state: AgentState, buffer_state):
         zero = jnp.zeros((), dtype)
-        return agent_state, Losses(zero, zero, zero)
+        # Index -1 is outside the buffer: set_priorities skips it.
+        no_slots = jnp.full((batch_size,), -1, jnp.int32)
+        return agent_state, Losses(zero, zero, zero), no_slots, jnp.zeros((batch_size,), dtype)
 
     def step(state: TrainState, packed: jax.Array):
         """Adds one transition, learns from a batch, and picks the next action.
@@ -172,19 +185,23 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
             reward=packed[i_reward],
             next_obs=packed[sl_next],
             terminated=stop,
+            episode_end=jnp.maximum(terminated, truncated),  # n-step windows stop here
         )
         buffer_state = buffer.add(state.buffer, transition)
         env_steps = state.env_steps + 1
         key, learn_key, act_key = jax.random.split(state.key, 3)
 
-        agent_state, losses = jax.lax.cond(
-            buffer_state.size >= learning_starts,
+        agent_state, losses, slots, priorities = jax.lax.cond(
+            buffer.can_sample(buffer_state, learning_starts),
             learn,
             skip,
             learn_key,
             state.agent,
             buffer_state,
         )
+        # Outside the cond, so that XLA updates the sum tree in place rather than copying
+        # it into both branches.
+        buffer_state = buffer.set_priorities(buffer_state, slots, priorities)
 
         episode_start = jnp.maximum(terminated, truncated) > 0
         noise_state = jnp.where(episode_start, noise.reset(state.noise), state.noise)

@@ -18,7 +18,11 @@ class Transition(NamedTuple):
     """One stored step. ``terminated`` is 1.0 where bootstrapping must stop.
 
     Shapes (one item): obs ``[obs_dim]``, action ``[act_dim]`` (unscaled, in [-1, 1]),
-    reward ``[]``, next_obs ``[obs_dim]``, terminated ``[]``.
+    reward ``[]``, next_obs ``[obs_dim]``, terminated ``[]``, episode_end ``[]``.
+
+    ``episode_end`` is 1.0 on the last step of an episode, terminated or truncated
+    alike: n-step windows (``replay.nstep``) stop there. None leaves it out of the
+    stored pytree (a one-step buffer does not need it).
     """
 
     obs: jax.Array
@@ -26,6 +30,7 @@ class Transition(NamedTuple):
     reward: jax.Array
     next_obs: jax.Array
     terminated: jax.Array
+    episode_end: jax.Array | None = None
 
 
 class RingState(NamedTuple):

@@ -1,0 +1,33 @@
+"""``make_buffer(config)``: the replay buffer a config asks for, behind one interface."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from ddpg_jax.replay.prioritized import make_prioritized_buffer
+from ddpg_jax.replay.uniform import Buffer, make_uniform_buffer
+
+if TYPE_CHECKING:  # config is on the same floor; only its fields are read here
+    from ddpg_jax.config import Config
+
+
+def make_buffer(config: Config) -> Buffer:
+    """A uniform or prioritized buffer (``config.buffer``) of ``config.buffer_size``
+    one-step transitions that samples ``config.n_step``-step transitions with
+    ``config.gamma``; PER settings from ``config.per_*``.
+
+    Raises:
+      ValueError: on an unknown ``config.buffer`` or invalid replay settings.
+    """
+    if config.buffer == "uniform":
+        return make_uniform_buffer(config.buffer_size, config.n_step, config.gamma)
+    if config.buffer == "prioritized":
+        return make_prioritized_buffer(
+            config.buffer_size,
+            n_step=config.n_step,
+            gamma=config.gamma,
+            alpha=config.per_alpha,
+            beta0=config.per_beta0,
+            beta_steps=config.per_beta_steps,
+        )
+    raise ValueError(f"buffer={config.buffer!r} is invalid; allowed: 'uniform' or 'prioritized'")

@@ -1,0 +1,183 @@
+"""n-step returns, computed at sample time from stored one-step transitions.
+
+For a sampled slot ``t`` the window is ``t, t+1, ..., t+m-1`` (ring order), where
+``m <= n`` stops at the first step whose ``episode_end`` is set::
+
+    reward   = Σ_{k<m} γ^k r_{t+k}
+    next_obs = s'_{t+m-1}                    (the state after the window's last step)
+    discount = γ^m (1 - terminated_{t+m-1})  (the multiplier of Q'(next_obs, μ'(next_obs)))
+
+so a terminated episode does not bootstrap, a truncated one bootstraps from its last
+next state, and nothing of the following episode enters the window.
+
+Why at sample time rather than an accumulator that writes n-step items: the buffer
+keeps plain one-step transitions, so every step of every episode is a sample start
+(the last ``n - 1`` steps of an episode get their shorter windows instead of being
+dropped), ``add`` writes exactly one item per environment step (fixed shapes under
+``jit``; a flush at the episode end would have to write up to ``n`` at once), the
+uniform and the prioritized buffer share the same windows, a priority belongs to one
+stored transition, and ``n = 1`` is the one-step path unchanged. The cost is ``B·n``
+extra scalar gathers per batch.
+
+The newest items: a window that is not complete yet (fewer than ``n`` steps written
+from it, and no episode end among them) would bootstrap from whatever happens to be at
+the write head. Such items are *not ready*: at most the ``n - 1`` newest, they are left
+out of sampling (the uniform buffer draws only among the ready ones; the prioritized
+one gives them priority 0 until they become ready, then the maximum priority), so
+every sampled target is the full n-step target or one cut by the episode's end.
+``assemble`` still cuts windows at the head, so no slot that was never written, or
+that holds the oldest data the ring is about to overwrite, can enter a window.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddpg_jax.replay.ring import RingState, Transition
+
+
+class NStepTransition(NamedTuple):
+    """A batch of n-step transitions. obs/next_obs ``[B, obs_dim]``, action
+    ``[B, act_dim]``, reward ``[B]`` (the discounted m-step return), discount ``[B]``
+    (``γ^m (1 - terminated)``), steps ``[B]`` int32 (``m``)."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    discount: jax.Array
+    steps: jax.Array
+
+
+def discount_powers(gamma: float, n_step: int) -> np.ndarray:
+    """``[γ^0, γ^1, ..., γ^n]`` in float64 (cast once to the data's dtype where used)."""
+    return np.asarray([gamma**k for k in range(n_step + 1)], np.float64)
+
+
+def _check(n_step: int) -> None:
+    if not isinstance(n_step, int) or isinstance(n_step, bool) or n_step < 1:
+        raise ValueError(f"n_step={n_step!r} is invalid; allowed: an integer >= 1")
+
+
+def num_incomplete(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int):
+    """How many of the newest items are not ready: ``[]`` int32, in ``[0, n - 1]``.
+
+    Item ``h - k`` (``h`` the write position, ``k = 1 .. n-1``) has ``k`` steps written
+    from it; it is not ready while none of them ends the episode.
+    """
+    _check(n_step)
+    if n_step == 1:
+        return jnp.zeros((), jnp.int32)
+    capacity = data.reward.shape[0]
+    back = jnp.arange(1, n_step)
+    ends = data.episode_end[(insert_pos - back) % capacity] > 0
+    open_since = jnp.cumprod(~ends) > 0  # no episode end among items h-k .. h-1
+    return jnp.sum(open_since & (back <= size)).astype(jnp.int32)
+
+
+def num_ready(state: RingState, n_step: int) -> jax.Array:
+    """Items that may be sampled: ``size`` minus the not-ready newest ones, ``[]``."""
+    return state.size - num_incomplete(state.data, state.insert_pos, state.size, n_step)
+
+
+def ready_slots(state: RingState, ranks: jax.Array, n_step: int) -> jax.Array:
+    """Maps ``ranks: [B]`` in ``[0, num_ready)`` to slots, oldest item first.
+
+    The ready items are the oldest ``num_ready`` in ring order. For ``n = 1`` every item
+    is ready and the rank is the slot itself (the one-step buffer's draw, unchanged).
+    """
+    if n_step == 1:
+        return ranks
+    capacity = state.data.reward.shape[0]
+    oldest = (state.insert_pos - state.size) % capacity
+    return (oldest + ranks) % capacity
+
+
+def newly_ready(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int):
+    """After an add at ``insert_pos``: which of the ``n`` newest slots just became ready.
+
+    Args:
+      data: the stored items, after the add.
+      insert_pos: where the add wrote (the position before the add).
+      size: the fill level after the add.
+      n_step: n.
+
+    Returns:
+      ``(slots: [n], became: [n] bool)``; ``slots[k]`` is the item ``k`` steps older
+      than the new one (``slots[0]`` the new one). Item ``k`` is ready once ``k + 1 >= n``
+      steps are written from it or one of its ``k + 1`` steps ends the episode; it
+      became ready now if it was not before this add (the new item never was).
+    """
+    _check(n_step)
+    capacity = data.reward.shape[0]
+    back = jnp.arange(n_step)
+    slots = (insert_pos - back) % capacity
+    if n_step == 1:
+        return slots, jnp.ones((1,), bool)
+    ends = (data.episode_end[slots] > 0).astype(jnp.int32)
+    ends_through = jnp.cumsum(ends)  # episode ends among items h-k .. h
+    ready_now = (back == n_step - 1) | (ends_through > 0)
+    ready_before = (back >= 1) & (ends_through - ends[0] > 0)
+    exists = back < size
+    return slots, exists & ready_now & ~ready_before
+
+
+def assemble(
+    data: Transition,
+    slots: jax.Array,
+    insert_pos: jax.Array,
+    size: jax.Array,
+    n_step: int,
+    gamma: float,
+) -> NStepTransition:
+    """The n-step transitions that start at ``slots``.
+
+    Args:
+      data: the stored one-step items (leaves ``[capacity, ...]``; ``episode_end``
+        required for ``n > 1``).
+      slots: ``[B]`` int, start slots (ready items).
+      insert_pos: ``[]`` the ring's write position.
+      size: ``[]`` the ring's fill level.
+      n_step: n >= 1 (static).
+      gamma: γ (static).
+
+    Returns:
+      ``NStepTransition`` with leaves ``[B, ...]``. For ``n = 1`` it is the stored
+      transition with ``discount = γ (1 - terminated)``, bit for bit.
+    """
+    _check(n_step)
+    powers = jnp.asarray(discount_powers(gamma, n_step), data.reward.dtype)
+    obs = data.obs[slots]
+    action = data.action[slots]
+    if n_step == 1:
+        return NStepTransition(
+            obs=obs,
+            action=action,
+            reward=data.reward[slots],
+            next_obs=data.next_obs[slots],
+            discount=powers[1] * (1.0 - data.terminated[slots]),
+            steps=jnp.ones(slots.shape, jnp.int32),
+        )
+    capacity = data.reward.shape[0]
+    offsets = jnp.arange(n_step)
+    window = (slots[:, None] + offsets) % capacity  # [B, n]
+    ends = (data.episode_end[window] > 0).astype(jnp.int32)
+    ended_before = jnp.cumsum(ends, axis=1) - ends > 0  # an episode end earlier in the window
+    # Written items from the slot up to the newest, inclusive (a full ring: all of it).
+    available = (insert_pos - slots - 1) % capacity + 1
+    inside = ~ended_before & (offsets < jnp.minimum(available, size)[:, None])
+    steps = jnp.sum(inside, axis=1).astype(jnp.int32)
+    rewards = jnp.where(inside, powers[:n_step] * data.reward[window], 0.0)
+    last = (slots + steps - 1) % capacity
+    return NStepTransition(
+        obs=obs,
+        action=action,
+        reward=jnp.sum(rewards, axis=1),
+        next_obs=data.next_obs[last],
+        discount=powers[steps] * (1.0 - data.terminated[last]),
+        steps=steps,
+    )

@@ -1,0 +1,156 @@
+"""Prioritized experience replay (Schaul et al., 2016, arXiv:1511.05952), proportional variant.
+
+Item ``i`` is drawn with probability ``P(i) = p_i^α / Σ_k p_k^α``; the sum tree stores
+``p_i^α`` per slot. A batch of B is drawn stratified: target ``b`` is uniform in the
+``b``-th of B equal parts of ``[0, Σ p^α)``, which keeps each draw's marginal at
+``P(i)`` and spreads a batch over the whole buffer. The importance weights are
+
+    w_i = (N · P(i))^-β / max_j w_j,    β = β0 + (1 - β0) · min(1, step / beta_steps)
+
+with ``N`` the number of stored items, ``j`` over the sampled batch, and ``step`` the
+number of updates done before this sample (``AgentState.step``: β corrects the bias of
+the updates, so it follows their count, whatever ``learning_starts`` or the warm-up).
+Normalising by the batch's largest weight, as the original tutorial (and most
+implementations) do, only scales the update down; ``N`` cancels. The buffer-wide
+maximum of the paper's Algorithm 1 would need a min tree too, and once one item sits
+at ``p = ε`` it divides a typical weight by ``(p / ε)^{αβ}``, about 30 for p ≈ 1,
+ε = 1e-6, α = 0.6, β = 0.4: a cut in the critic's learning rate that the batch
+maximum avoids.
+
+New items enter at ``max_priority^α``, the largest priority set so far (1 at the
+start), so each is likely to be replayed soon after it arrives. The train step sets
+``p_i = |δ_i| + ε`` from the update's TD errors. A priority of 0 (at any α, 0^0
+included) makes an item impossible to draw; the n-step windows use this for the
+newest items that are not ready yet (see ``replay.nstep``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ddpg_jax.replay import nstep
+from ddpg_jax.replay.ring import BufferSample, RingState, make_ring_buffer
+from ddpg_jax.replay.sum_tree import make_sum_tree
+from ddpg_jax.replay.uniform import Buffer, check_n_step
+
+
+class PrioritizedState(NamedTuple):
+    """The stored items, the sum tree of ``p^α`` over their slots (0: never drawn) and
+    the largest priority set so far (float32 [])."""
+
+    ring: RingState
+    tree: jax.Array
+    max_priority: jax.Array
+
+
+def beta_schedule(beta0: float, beta_steps: int):
+    """``step -> β``: linear from ``beta0`` at step 0 to exactly 1 at ``beta_steps``."""
+
+    def beta(step: jax.Array) -> jax.Array:
+        left = jnp.maximum(1.0 - jnp.asarray(step, jnp.float32) / beta_steps, 0.0)
+        return 1.0 - (1.0 - beta0) * left
+
+    return beta
+
+
+def check_per(alpha: float, beta0: float, beta_steps: int) -> None:
+    """Raises ``ValueError`` naming the first invalid PER setting."""
+    if not alpha >= 0.0:
+        raise ValueError(f"alpha={alpha!r} is invalid; allowed: a number >= 0")
+    if not 0.0 <= beta0 <= 1.0:
+        raise ValueError(f"beta0={beta0!r} is invalid; allowed: a number in [0, 1]")
+    if not isinstance(beta_steps, int) or isinstance(beta_steps, bool) or beta_steps < 1:
+        raise ValueError(f"beta_steps={beta_steps!r} is invalid; allowed: an integer >= 1")
+
+
+def make_prioritized_buffer(
+    capacity: int,
+    n_step: int = 1,
+    gamma: float = 0.99,
+    alpha: float = 0.6,
+    beta0: float = 0.4,
+    beta_steps: int = 20_000,
+    fanout: int = 8,
+) -> Buffer:
+    """Proportional prioritized replay with n-step returns.
+
+    Args:
+      capacity: number of one-step transitions kept.
+      n_step: n of the n-step returns.
+      gamma: γ of the returns.
+      alpha: α, how strongly priorities skew sampling (0: uniform).
+      beta0: β at step 0.
+      beta_steps: updates over which β rises linearly to 1.
+      fanout: children per sum-tree node.
+
+    Raises:
+      ValueError: naming the first invalid argument.
+    """
+    ring = make_ring_buffer(capacity)
+    check_n_step(capacity, n_step)
+    check_per(alpha, beta0, beta_steps)
+    tree_fns = make_sum_tree(capacity, fanout)
+    beta = beta_schedule(beta0, beta_steps)
+
+    def leaf_values(priorities: jax.Array) -> jax.Array:
+        p = jnp.asarray(priorities, jnp.float32)
+        return jnp.where(p > 0, jnp.power(jnp.where(p > 0, p, 1.0), alpha), 0.0)
+
+    def init(example) -> PrioritizedState:
+        return PrioritizedState(ring.init(example), tree_fns.init(), jnp.ones((), jnp.float32))
+
+    def add(state: PrioritizedState, item) -> PrioritizedState:
+        """Writes ``item``; it (and any older item its arrival completes) gets the maximum
+        priority once ready. The slot's old priority is dropped with the old item."""
+        pos = state.ring.insert_pos
+        ring_state = ring.add(state.ring, item)
+        slots, became = nstep.newly_ready(ring_state.data, pos, ring_state.size, n_step)
+        current = tree_fns.get(state.tree, slots)
+        fresh = leaf_values(state.max_priority)
+        is_new = jnp.arange(n_step) == 0
+        values = jnp.where(became, fresh, jnp.where(is_new, 0.0, current))
+        return state._replace(ring=ring_state, tree=tree_fns.update(state.tree, slots, values))
+
+    def sample(key: jax.Array, state: PrioritizedState, batch_size: int, step=0) -> BufferSample:
+        """Stratified proportional sampling; ``step`` (updates done) sets β."""
+        total = tree_fns.total(state.tree)
+        u = jax.random.uniform(key, (batch_size,), jnp.float32)
+        targets = (jnp.arange(batch_size, dtype=jnp.float32) + u) * (total / batch_size)
+        slots = tree_fns.find(state.tree, targets)
+        probs = tree_fns.get(state.tree, slots) / total
+        weights = jnp.power(state.ring.size.astype(jnp.float32) * probs, -beta(step))
+        weights = weights / jnp.max(weights)
+        r = state.ring
+        experience = nstep.assemble(r.data, slots, r.insert_pos, r.size, n_step, gamma)
+        return BufferSample(experience, slots, weights.astype(experience.reward.dtype))
+
+    def set_priorities(state: PrioritizedState, indices: jax.Array, priorities: jax.Array):
+        """Sets raw priorities ``p [B] >= 0`` of sampled slots (duplicates: the last wins;
+        indices outside ``[0, capacity)`` are skipped)."""
+        p = jnp.asarray(priorities, jnp.float32)
+        valid = (indices >= 0) & (indices < capacity)
+        return state._replace(
+            tree=tree_fns.update(state.tree, indices, leaf_values(p)),
+            max_priority=jnp.maximum(state.max_priority, jnp.max(jnp.where(valid, p, 0.0))),
+        )
+
+    def num_ready(state: PrioritizedState) -> jax.Array:
+        return nstep.num_ready(state.ring, n_step)
+
+    def can_sample(state: PrioritizedState, min_size: int) -> jax.Array:
+        return (num_ready(state) >= min_size) & (tree_fns.total(state.tree) > 0)
+
+    return Buffer(
+        init=init,
+        add=add,
+        sample=sample,
+        set_priorities=set_priorities,
+        can_sample=can_sample,
+        num_ready=num_ready,
+        capacity=capacity,
+        n_step=n_step,
+        prioritized=True,
+    )
