@@ -167,7 +167,7 @@ def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
         remainder, and if there is none (the remainder overshoots), the last child with
         a positive sum. From a root > 0 it therefore always ends on a leaf > 0; targets
         ``>= total`` return the last positive leaf. Only an all-zero tree returns a leaf
-        of value 0 (index clipped to ``capacity - 1``).
+        of value 0 (slot 0).
 
         Args:
           tree: ``[size]``.
@@ -183,12 +183,16 @@ def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
             prefix = jnp.cumsum(children, axis=-1)
             positive = children > 0
             ahead = (prefix > remainder[:, None]) & positive
-            last_positive = (fanout - 1) - jnp.argmax(positive[:, ::-1], axis=-1)
+            # With no positive child at all (only in an all-zero tree), child 0 keeps
+            # the descent on stored nodes.
+            last_positive = jnp.where(
+                jnp.any(positive, axis=-1), (fanout - 1) - jnp.argmax(positive[:, ::-1], axis=-1), 0
+            )
             child = jnp.where(jnp.any(ahead, axis=-1), jnp.argmax(ahead, axis=-1), last_positive)
             exclusive = jnp.concatenate([jnp.zeros_like(prefix[:, :1]), prefix[:, :-1]], axis=-1)
             before = jnp.take_along_axis(exclusive, child[:, None], axis=-1)[:, 0]
             remainder = jnp.maximum(remainder - before, 0.0)
             pos = pos * fanout + child.astype(jnp.int32)
-        return jnp.minimum(pos, capacity - 1)
+        return pos
 
     return SumTree(init, update, find, total, get, leaves, capacity, fanout, size, depth)
