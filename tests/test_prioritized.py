@@ -187,7 +187,7 @@ def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile():
                  learning_starts=20, hidden_sizes=(16, 16), per_beta_steps=100)
     ts = make_train_step(cfg, 3, 1)
     step = jax.jit(ts.step, donate_argnums=0)
-    state = ts.init(jax.random.PRNGKey(0))
+    state = jax.jit(ts.init)(jax.random.PRNGKey(0))  # one compile instead of many eager ops
     rng = np.random.default_rng(0)
     obs = rng.normal(size=3)
     for t in range(400):  # wraps the 300-slot ring; episodes of 50 steps, some terminated

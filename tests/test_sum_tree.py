@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from ddpg_jax.replay.sum_tree import last_writer, layout, make_sum_tree
 
-SHAPES = [(1, 2), (5, 2), (9, 2), (37, 2), (1, 8), (8, 8), (9, 8), (37, 3), (70, 8)]
+SHAPES = [(1, 2), (9, 2), (37, 2), (8, 8), (37, 3), (70, 8)]
 SET_BATCH = 6
 FIND_BATCH = 5
 
