@@ -118,8 +118,8 @@ def test_update_eager_equals_jit_and_vmap():
         next_obs=jnp.asarray(rng.normal(size=(8, 3)), jnp.float32),
         discount=jnp.full((8,), 0.99, jnp.float32),
     )
-    states = jax.vmap(agent.init)(keys)
-    vmapped, vinfo = jax.vmap(agent.update, in_axes=(0, None))(states, batch)
+    states = jax.jit(jax.vmap(agent.init))(keys)
+    vmapped, vinfo = jax.jit(jax.vmap(agent.update, in_axes=(0, None)))(states, batch)
     close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)  # noqa: E731
     eager, einfo = agent.update(agent.init(keys[0]), batch)  # op by op: slow, so once
     for i in range(2):
