@@ -1,0 +1,42 @@
+import numpy as np
+import pytest
+
+from ddpg_jax.evaluate import convergence_step, evaluate, first_step_at_or_above, render_video
+
+
+def _zero(obs):
+    return np.zeros((obs.shape[0], 1), np.float32)
+
+
+def test_evaluation_is_deterministic_and_seeded():
+    a = evaluate(_zero, "Pendulum-v1", 3, eval_seed=7)
+    b = evaluate(_zero, "Pendulum-v1", 3, eval_seed=7)
+    c = evaluate(_zero, "Pendulum-v1", 3, eval_seed=8)
+    assert a == b and a["returns"] != c["returns"]
+    assert a["mean_steps"] == 200 and a["mean_abs_torque"] == 0.0
+    assert a["mean_return"] == pytest.approx(np.mean(a["returns"]))
+    # Episode i starts from reset(seed=eval_seed + i): episode 1 of seed 7 is episode 0 of seed 8.
+    assert a["returns"][1] == c["returns"][0]
+
+
+def test_upright_share_and_torque_of_a_bang_bang_policy():
+    full = evaluate(lambda o: np.ones((o.shape[0], 1), np.float32), "Pendulum-v1", 2, 0)
+    assert full["mean_abs_torque"] == pytest.approx(2.0)  # scaled to Pendulum's ±2
+    assert 0.0 <= full["upright_share"] <= 1.0
+
+
+def test_convergence_step():
+    steps = [0, 1000, 2000, 3000, 4000]
+    returns = [-1200.0, -800.0, -300.0, -150.0, -140.0]
+    # threshold = -1200 + 0.9 * (-140 + 1200) = -246
+    assert convergence_step(steps, returns) == 3000
+    assert first_step_at_or_above(steps, returns, -200.0) == 3000
+    assert first_step_at_or_above(steps, returns, -100.0) is None
+    assert convergence_step([], []) is None
+
+
+def test_render_gif(tmp_path):
+    path = render_video(_zero, "Pendulum-v1", tmp_path / "p.gif", seed=0)
+    assert path.stat().st_size > 10_000
+    with pytest.raises(ValueError, match="allowed: '.gif' or '.mp4'"):
+        render_video(_zero, "Pendulum-v1", tmp_path / "p.avi")
