@@ -128,7 +128,11 @@ def train(
 
     evals: list[dict[str, Any]] = []
 
+    eval_seconds = 0.0
+
     def run_eval(step: int) -> dict[str, Any]:
+        nonlocal eval_seconds
+        t0 = time.perf_counter()
         result = evaluate(policy, config.env_id, config.eval_episodes, config.eval_seed)
         log.write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
         evals.append({"step": step, **result})
@@ -137,6 +141,7 @@ def train(
             bar.log(f"step {step:>7d}  eval return {result['mean_return']:8.1f} "
                     f"± {result['std_return']:5.1f}{extra}")
         bar.update(step, ev=result["mean_return"])
+        eval_seconds += time.perf_counter() - t0
         return result
 
     low, high = spec.action_low, spec.action_high
@@ -160,6 +165,9 @@ def train(
                 policy_obs = next_obs
             packed = ts.pack(obs, a, reward, next_obs, terminated, truncated, policy_obs)
             state, action, losses = step_fn(state, packed)
+            if t == 1:  # the first call compiles; keep it out of the steady-state rate
+                np.asarray(action)
+                first_step_seconds = time.perf_counter() - t_start
             obs = policy_obs
             if terminated or truncated:
                 episode += 1
@@ -172,7 +180,9 @@ def train(
             if config.eval_every and t % config.eval_every == 0:
                 run_eval(t)
                 log.flush()
+        np.asarray(action)
         seconds = time.perf_counter() - t_start
+        loop_eval_seconds = eval_seconds
         if not evals or evals[-1]["step"] != config.total_steps:
             run_eval(config.total_steps)
     bar.stop()
@@ -187,8 +197,15 @@ def train(
     save_checkpoint(run_dir / "checkpoint.npz", state, config.to_dict(),
                     {"env_steps": config.total_steps, "episodes": episode})
     plot_runs([run_dir], run_dir / "rewards.png")
-    timing = {"train_seconds": seconds, "steps_per_second": config.total_steps / seconds,
-              "note": "wall-clock time of the training loop, evaluations included"}
+    steady = seconds - loop_eval_seconds - first_step_seconds
+    timing = {
+        "loop_seconds": seconds,
+        "eval_seconds_in_loop": loop_eval_seconds,
+        "first_step_seconds": first_step_seconds,
+        "steps_per_second": (config.total_steps - 1) / steady if steady > 0 else None,
+        "note": "steps_per_second: env steps/s of the loop after the first (compiling) step, "
+                "evaluations excluded",
+    }
     (run_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return {**final, "steps_per_second": timing["steps_per_second"], "run_dir": str(run_dir)}
 

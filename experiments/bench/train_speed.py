@@ -1,0 +1,177 @@
+"""Training speed on this machine: the host loop, the fused step alone, its FLOPs, and the
+share of the machine's matmul rate it reaches.
+
+Usage:
+    python experiments/bench/train_speed.py [--rounds 5] [--loop-steps 3000] [--out FILE.json]
+
+Everything is measured in this run, interleaved round by round (these machines are
+noisy), and the table reports medians:
+
+- host loop: env steps/s of ``ddpg_jax.loop.train`` with the default config (Pendulum-v1,
+  batch 128, 256-256), after the first (compiling) step, evaluations excluded;
+- fused step: µs per jitted call (add + sample + update + next action) with the
+  environment left out, synchronising on the action each step as the loop does;
+- update only: µs per ``agent.update`` with async dispatch (the arithmetic alone);
+- FLOPs of one fused step from XLA's cost analysis, and the matmul rate of this machine
+  (a jitted chain of [128, 256] x [256, 256] products, XLA's own kernel);
+- the torch reference's host loop (when torch and ``ddpg_jax.torch_ref`` are installed),
+  and the ratio JAX / torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddpg_jax.agent import Batch
+from ddpg_jax.config import Config
+from ddpg_jax.loop import train
+from ddpg_jax.train_step import make_train_step
+
+
+def fused_step_us(ts, step, state, packed, n):
+    for i in range(n):
+        state, action, _ = step(state, packed[i % len(packed)])
+        np.asarray(action)
+    t0 = time.perf_counter()
+    for i in range(n):
+        state, action, _ = step(state, packed[i % len(packed)])
+        np.asarray(action)
+    return state, (time.perf_counter() - t0) / n * 1e6
+
+
+def update_us(update, agent_state, batch, n):
+    t0 = time.perf_counter()
+    for _ in range(n):
+        agent_state, _ = update(agent_state, batch)
+    jax.block_until_ready(agent_state)
+    return agent_state, (time.perf_counter() - t0) / n * 1e6
+
+
+def matmul_gflops(n=400):
+    x = jnp.ones((128, 256), jnp.float32)
+    w = jnp.full((256, 256), 1.0 / 256, jnp.float32)
+
+    @jax.jit
+    def chain(x, w):
+        return jax.lax.scan(lambda c, _: (c @ w, None), x, None, length=n)[0]
+
+    chain(x, w).block_until_ready()
+    t0 = time.perf_counter()
+    chain(x, w).block_until_ready()
+    return n * 2 * 128 * 256 * 256 / (time.perf_counter() - t0) / 1e9
+
+
+def host_loop_sps(config, workdir, name):
+    result = train(config, Path(workdir) / name, quiet=True, progress=False)
+    return result["steps_per_second"]
+
+
+def torch_loop_sps(config):
+    try:
+        from ddpg_jax import torch_ref
+    except ImportError:
+        return None
+    if not hasattr(torch_ref, "benchmark_steps_per_second"):
+        return None
+    return torch_ref.benchmark_steps_per_second(config)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--loop-steps", type=int, default=3000)
+    parser.add_argument("--step-calls", type=int, default=300)
+    parser.add_argument("--no-torch", action="store_true")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "train_speed.json")
+    args = parser.parse_args()
+
+    config = Config()
+    loop_config = config.replace(total_steps=args.loop_steps, eval_every=0, eval_episodes=1)
+    ts = make_train_step(config, 3, 1)
+    step = jax.jit(ts.step, donate_argnums=0)
+    update = jax.jit(ts.agent.update, donate_argnums=0)
+    rng = np.random.default_rng(0)
+    packed = [ts.pack(rng.normal(size=3), rng.uniform(-1, 1, 1), -rng.random(), rng.normal(size=3),
+                      0.0, 0.0, rng.normal(size=3)) for _ in range(64)]
+    state = ts.init(jax.random.PRNGKey(0))
+    # Fill past learning_starts so every timed call does a full update.
+    for i in range(config.learning_starts + 10):
+        state, *_ = step(state, packed[i % 64])
+    cost = step.lower(state, packed[0]).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    flops = float(cost["flops"])
+    B = config.batch_size
+    batch = Batch(jnp.asarray(rng.normal(size=(B, 3)), jnp.float32),
+                  jnp.asarray(rng.uniform(-1, 1, (B, 1)), jnp.float32),
+                  jnp.asarray(-rng.random(B), jnp.float32),
+                  jnp.asarray(rng.normal(size=(B, 3)), jnp.float32),
+                  jnp.full((B,), 0.99, jnp.float32))
+    agent_state = ts.init(jax.random.PRNGKey(1)).agent
+    agent_state, _ = update_us(update, agent_state, batch, 20)
+
+    rows = {"host_loop_sps": [], "fused_step_us": [], "update_us": [], "matmul_gflops": [],
+            "torch_loop_sps": []}
+    with tempfile.TemporaryDirectory() as workdir:
+        for r in range(args.rounds):
+            state, us = fused_step_us(ts, step, state, packed, args.step_calls)
+            rows["fused_step_us"].append(us)
+            agent_state, us = update_us(update, agent_state, batch, args.step_calls)
+            rows["update_us"].append(us)
+            rows["matmul_gflops"].append(matmul_gflops())
+            rows["host_loop_sps"].append(host_loop_sps(loop_config, workdir, f"jax{r}"))
+            if not args.no_torch:
+                sps = torch_loop_sps(loop_config)
+                if sps is not None:
+                    rows["torch_loop_sps"].append(sps)
+            print(f"round {r + 1}/{args.rounds}: " + ", ".join(
+                f"{k} {v[-1]:.1f}" for k, v in rows.items() if v), flush=True)
+
+    med = {k: float(np.median(v)) for k, v in rows.items() if v}
+    med["step_gflop"] = flops / 1e9
+    med["step_gflops_achieved"] = flops / (med["fused_step_us"] * 1e-6) / 1e9
+    med["update_gflops_achieved"] = flops / (med["update_us"] * 1e-6) / 1e9
+    med["share_of_matmul_rate"] = med["step_gflops_achieved"] / med["matmul_gflops"]
+    if "torch_loop_sps" in med:
+        med["jax_over_torch"] = med["host_loop_sps"] / med["torch_loop_sps"]
+    out = {
+        "machine": {"processor": platform.processor() or platform.machine(),
+                    "cpus": os.cpu_count(), "jax": jax.__version__,
+                    "xla_flags": os.environ.get("XLA_FLAGS", "")},
+        "config": "defaults (Pendulum-v1, batch 128, hidden 256-256, buffer 100 000)",
+        "rounds": args.rounds, "medians": med, "all": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+
+    print()
+    print(f"{'measure':<34}{'median':>12}")
+    print("-" * 46)
+    labels = [
+        ("host loop, env steps/s", "host_loop_sps", "{:.0f}"),
+        ("torch reference loop, env steps/s", "torch_loop_sps", "{:.0f}"),
+        ("JAX / torch", "jax_over_torch", "{:.2f}x"),
+        ("fused step (no env), µs", "fused_step_us", "{:.0f}"),
+        ("update only (async), µs", "update_us", "{:.0f}"),
+        ("FLOPs per fused step (XLA), GFLOP", "step_gflop", "{:.4f}"),
+        ("fused step achieves, GFLOP/s", "step_gflops_achieved", "{:.1f}"),
+        ("machine matmul rate, GFLOP/s", "matmul_gflops", "{:.1f}"),
+        ("share of matmul rate", "share_of_matmul_rate", "{:.0%}"),
+    ]
+    for label, key, fmt in labels:
+        if key in med:
+            print(f"{label:<34}{fmt.format(med[key]):>12}")
+    print(f"\nwrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
