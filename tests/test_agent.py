@@ -124,7 +124,7 @@ def test_update_eager_equals_jit_and_vmap():
     eager, einfo = agent.update(agent.init(keys[0]), batch)  # op by op: slow, so once
     for i in range(2):
         jitted, jinfo = jax.jit(agent.update)(agent.init(keys[i]), batch)
-        jax.tree.map(close, jitted, jax.tree.map(lambda x: x[i], vmapped))
+        jax.tree.map(close, jitted, jax.tree.map(lambda x, i=i: x[i], vmapped))
         close(jinfo.critic_loss, vinfo.critic_loss[i])
     jax.tree.map(close, eager, jax.tree.map(lambda x: x[0], vmapped))
 
