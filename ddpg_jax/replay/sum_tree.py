@@ -29,6 +29,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+PAIRWISE_MAX = 1024
+
 
 class SumTree(NamedTuple):
     """Functions over a tree array ``[size]``; none is jitted (the caller jits).
@@ -74,14 +76,31 @@ def last_writer(indices: jax.Array) -> jax.Array:
 
     With duplicates, a batched write must keep the last value, as a sequential loop
     would; XLA leaves the order of duplicate scatter writes unspecified, so the others
-    are dropped explicitly. A stable sort groups equal indices in their batch order and
-    the last of each group wins: ``O(B log B)``, independent of the capacity.
+    are dropped explicitly. Up to ``PAIRWISE_MAX`` entries, a ``[B, B]`` comparison (one
+    fused loop, much cheaper here than a sort at B = 128); above, a stable sort groups
+    equal indices in batch order and the last of each group wins (``O(B log B)``).
+    Neither depends on the capacity.
     """
     batch = indices.shape[0]
+    if batch <= PAIRWISE_MAX:
+        later = jnp.arange(batch)[None, :] > jnp.arange(batch)[:, None]
+        return ~jnp.any(later & (indices[None, :] == indices[:, None]), axis=1)
     order = jnp.argsort(indices, stable=True)
     sorted_idx = indices[order]
     last_sorted = jnp.concatenate([sorted_idx[1:] != sorted_idx[:-1], jnp.ones((1,), bool)])
     return jnp.zeros((batch,), bool).at[order].set(last_sorted)
+
+
+def _sequential_prefix(children: jax.Array) -> list[jax.Array]:
+    """Inclusive prefix sums over the last axis, added strictly left to right.
+
+    The order is what the search's guard relies on: ``prefix[k] = prefix[k-1] + c[k]``
+    in float32, so ``prefix[k] > prefix[k-1]`` implies ``c[k] > 0``.
+    """
+    prefix = [children[..., 0]]
+    for k in range(1, children.shape[-1]):
+        prefix.append(prefix[-1] + children[..., k])
+    return prefix
 
 
 def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
@@ -104,6 +123,16 @@ def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
     size = offsets[-1] + sizes[-1]
     leaf_offset = offsets[-1]
     row = jnp.arange(fanout)
+
+    def rows(tree: jax.Array, starts: jax.Array) -> jax.Array:
+        """``tree[starts[b] : starts[b] + fanout]`` for each b, ``[B, fanout]``.
+
+        Every start is that of a stored node's children (the search never enters a
+        padding node; an update visits only ancestors of real leaves), so the gather,
+        like the level scatters, skips bounds handling: inside a ``lax.scan`` the
+        clamping versions cost several times more.
+        """
+        return tree.at[starts[:, None] + row].get(mode="promise_in_bounds")
 
     def init() -> jax.Array:
         """An all-zero tree ``[size]``."""
@@ -149,9 +178,11 @@ def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
         pos = jnp.where(valid, indices, 0)
         for level in range(depth - 1, -1, -1):
             pos = pos // fanout
-            children = tree[offsets[level + 1] + pos[:, None] * fanout + row]
+            children = rows(tree, offsets[level + 1] + pos * fanout)
             # Duplicate parents all write the same sum, so their order does not matter.
-            tree = tree.at[offsets[level] + pos].set(jnp.sum(children, axis=-1))
+            tree = tree.at[offsets[level] + pos].set(
+                _sequential_prefix(children)[-1], mode="promise_in_bounds"
+            )
         return tree
 
     def find(tree: jax.Array, targets: jax.Array) -> jax.Array:
@@ -162,12 +193,13 @@ def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
         In float32 a node's stored sum, the prefix sums of its children and the running
         remainder of the target disagree by rounding, so a plain descent can step into a
         child whose sum is 0 (a leaf of priority 0, a slot never written, the padding),
-        most often for targets at or next to the total. The guard: at each level the
-        descent takes the first child with a positive sum whose prefix sum exceeds the
-        remainder, and if there is none (the remainder overshoots), the last child with
-        a positive sum. From a root > 0 it therefore always ends on a leaf > 0; targets
-        ``>= total`` return the last positive leaf. Only an all-zero tree returns a leaf
-        of value 0 (slot 0).
+        most often for targets at or next to the total (stratified targets round up to
+        it). The guard: at each level the descent takes the first child whose prefix
+        sum exceeds the remainder, which has a positive sum because the prefix sums are
+        added left to right; if there is none (the remainder overshoots), it takes the
+        last child with a positive sum. From a root > 0 it therefore always ends on a
+        leaf > 0; targets ``>= total`` return the last positive leaf. Only an all-zero
+        tree returns a leaf of value 0 (slot 0).
 
         Args:
           tree: ``[size]``.
@@ -179,18 +211,14 @@ def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
         remainder = jnp.asarray(targets, tree.dtype)
         pos = jnp.zeros(remainder.shape, jnp.int32)
         for level in range(1, depth + 1):
-            children = tree[offsets[level] + pos[:, None] * fanout + row]  # [B, fanout]
-            prefix = jnp.cumsum(children, axis=-1)
-            positive = children > 0
-            ahead = (prefix > remainder[:, None]) & positive
-            # With no positive child at all (only in an all-zero tree), child 0 keeps
-            # the descent on stored nodes.
-            last_positive = jnp.where(
-                jnp.any(positive, axis=-1), (fanout - 1) - jnp.argmax(positive[:, ::-1], axis=-1), 0
-            )
-            child = jnp.where(jnp.any(ahead, axis=-1), jnp.argmax(ahead, axis=-1), last_positive)
-            exclusive = jnp.concatenate([jnp.zeros_like(prefix[:, :1]), prefix[:, :-1]], axis=-1)
-            before = jnp.take_along_axis(exclusive, child[:, None], axis=-1)[:, 0]
+            children = rows(tree, offsets[level] + pos * fanout)  # [B, fanout]
+            prefix = jnp.stack(_sequential_prefix(children), axis=-1)
+            below = jnp.sum(prefix <= remainder[:, None], axis=-1)  # children passed over
+            # No positive child at all happens only in an all-zero tree; child 0 then
+            # keeps the descent on stored nodes.
+            last_positive = jnp.max(jnp.where(children > 0, row, 0), axis=-1)
+            child = jnp.where(below < fanout, below, last_positive)
+            before = jnp.max(jnp.where(row < child[:, None], prefix, 0.0), axis=-1)
             remainder = jnp.maximum(remainder - before, 0.0)
             pos = pos * fanout + child.astype(jnp.int32)
         return pos
