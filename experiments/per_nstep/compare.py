@@ -154,6 +154,8 @@ def main():
     parser.add_argument("--runs-dir", type=Path, default=HERE / "runs")
     args = parser.parse_args()
     args.out_dir.mkdir(parents=True, exist_ok=True)
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=HERE).stdout.strip()  # the code these runs use
 
     results: dict[str, dict[int, dict]] = {name: {} for name in args.variants}
     seconds: dict[str, list[float]] = {name: [] for name in args.variants}
@@ -172,8 +174,7 @@ def main():
 
     summary = {
         "command": "python " + " ".join(sys.argv),
-        "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                 cwd=HERE).stdout.strip(),
+        "commit": commit,
         "total_steps": args.total_steps,
         "seeds": args.seeds,
         "criteria": {"median_steps_to_-200_at_most": STEPS_TO_200_MAX,
