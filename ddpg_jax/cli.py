@@ -2,13 +2,17 @@
 
 Each subcommand parses its arguments, calls one library function and prints. Invalid
 input (a config value, an environment, a run directory, a checkpoint) ends with one
-line on stderr that names what is wrong, and exit status 2; no traceback.
+line on stderr that names what is wrong, and exit status 2; no traceback. A training
+run stopped by SIGINT/SIGTERM writes a checkpoint and exits 130/143; one that diverges
+(a non-finite loss, action or parameter) exits 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import io
 import json
 import sys
 from pathlib import Path
@@ -28,7 +32,7 @@ COMMANDS = {
 @dataclasses.dataclass(frozen=True)
 class TrainArgs:
     """Train DDPG and write a run directory (config.json, metrics.jsonl, episodes.csv,
-    eval.json, checkpoint.npz, rewards.png, timing.json)."""
+    checkpoints/, eval.json, rewards.png, timing.json)."""
 
     cfg: Annotated[Config, tyro.conf.OmitArgPrefixes, tyro.conf.arg(name="")]
     config: Path | None = None
@@ -37,25 +41,73 @@ class TrainArgs:
     """Where to write the run (default: runs/ENV_ID-seedSEED)."""
     overwrite: bool = False
     """Replace an earlier run's files in --run-dir."""
+    resume: Path | None = None
+    """Continue the run in this directory from its newest checkpoint, with its config; only --total-steps, --checkpoint-every and --keep-checkpoints may change."""
     progress: bool = True
     """Show a progress bar when stderr is a terminal."""
 
 
+def _one_line(box: str) -> str:
+    """The message of one of tyro's boxed errors, as one line."""
+    lines = [ln.strip().strip("│╭╮╰╯").strip() for ln in box.splitlines()]
+    body = []
+    for ln in lines[1:]:
+        if not ln or set(ln) <= set("─╰╯ "):
+            break
+        body.append(ln)
+    return " ".join(body) or "invalid arguments (see --help)"
+
+
+def _parse(cls, argv: list[str], default, prog: str):
+    """``tyro.cli``, with its boxed usage errors turned into one ValueError line."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return tyro.cli(cls, default=default, args=argv, prog=prog)
+    except SystemExit as e:
+        if e.code in (0, None):
+            sys.stderr.write(captured.getvalue())
+            raise
+        raise ValueError(_one_line(captured.getvalue())) from None
+
+
 def _train(argv: list[str]) -> int:
-    from ddpg_jax.loop import train
+    from ddpg_jax.loop import TrainingDiverged, TrainingInterrupted, resume_config, train
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--config", type=Path, default=None)
+    pre.add_argument("--resume", type=Path, default=None)
     known, _ = pre.parse_known_args(argv)
-    base = Config.from_toml(known.config) if known.config else Config()
-    args = tyro.cli(
-        TrainArgs, default=TrainArgs(cfg=base, config=known.config), args=argv,
-        prog="ddpg-jax train",
+    if known.resume and known.config:
+        raise ValueError("--resume continues a run with its own config; allowed: no --config")
+    if known.resume:
+        base = resume_config(known.resume)
+    else:
+        base = Config.from_toml(known.config) if known.config else Config()
+    args = _parse(
+        TrainArgs, argv, TrainArgs(cfg=base, config=known.config, resume=known.resume),
+        "ddpg-jax train",
     )
-    result = train(
-        args.cfg, args.run_dir, overwrite=args.overwrite,
-        progress=None if args.progress else False,
-    )
+    run_dir = args.run_dir
+    if args.resume:
+        if run_dir is not None and Path(run_dir).resolve() != Path(args.resume).resolve():
+            raise ValueError(
+                f"run_dir={str(run_dir)!r} differs from resume={str(args.resume)!r}; "
+                "allowed: --resume DIR alone (it continues in place)"
+            )
+        run_dir = args.resume
+    try:
+        result = train(
+            args.cfg, run_dir, overwrite=args.overwrite, resume=args.resume is not None,
+            progress=None if args.progress else False,
+        )
+    except TrainingInterrupted as e:
+        print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --resume "
+              f"{e.run_dir}", file=sys.stderr)
+        return e.exit_code
+    except TrainingDiverged as e:
+        print(f"ddpg-jax train: error: {e}", file=sys.stderr)
+        return 1
     print(
         f"final eval: {result['mean_return']:.1f} ± {result['std_return']:.1f} over "
         f"{args.cfg.eval_episodes} episodes; {result['steps_per_second']:.0f} env steps/s; "
@@ -71,6 +123,7 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--eval-seed", type=int, default=None, help="episode i starts from reset(seed=S+i) (default: the run's eval_seed)")
     parser.add_argument("--video", type=Path, default=None, help="also render one episode to this .gif or .mp4")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
     args = parser.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"episodes={args.episodes!r} is invalid; allowed: an integer >= 1")
@@ -80,7 +133,7 @@ def _evaluate(argv: list[str]) -> int:
     from ddpg_jax.evaluate import evaluate, render_video
     from ddpg_jax.loop import load_run
 
-    config, ts, state = load_run(args.run_dir)
+    config, ts, state = load_run(args.run_dir, args.checkpoint)
     act = jax.jit(ts.agent.act)
 
     def policy(obs):

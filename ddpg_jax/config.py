@@ -19,6 +19,14 @@ from typing import Any, Literal, get_args
 
 NoiseKind = Literal["ou", "gaussian"]
 
+# Counters and sizes live in int32 on the device, seeds in uint32 (a larger seed wraps
+# around in jax.random.PRNGKey), and floats enter float32 computations.
+INT32_MAX = 2**31 - 1
+UINT32_MAX = 2**32 - 1
+FLOAT32_MAX = 3.4028234663852886e38
+SEED_FIELDS = ("seed", "eval_seed")
+MAX_EVAL_EPISODES = 10_000
+
 
 @dataclasses.dataclass(frozen=True)
 class Config:
@@ -67,8 +75,17 @@ class Config:
     log_every: int = 1_000
     """Write the latest losses to metrics.jsonl every this many environment steps."""
 
+    # -- checkpoints and resuming --
+    checkpoint_every: int = 1_000
+    """Write a checkpoint every this many environment steps (0: only at the end and on interrupt); a hard kill loses at most this many steps."""
+    keep_checkpoints: int = 3
+    """Keep this many of the newest checkpoints in RUN_DIR/checkpoints."""
+
     def __post_init__(self) -> None:
         _check_types(self)
+        # -- checkpoints and resuming --
+        _non_negative(self, "checkpoint_every")
+        _positive(self, "keep_checkpoints")
         _positive(self, "total_steps", "batch_size", "buffer_size", "eval_episodes", "log_every")
         _non_negative(self, "warmup_steps", "eval_every", "seed", "eval_seed")
         _positive(self, "actor_lr", "critic_lr", "noise_scale")
@@ -95,6 +112,13 @@ class Config:
         if self.ou_theta > 2.0:
             # Euler steps of dx = θ(μ - x) diverge for θ > 2.
             _fail(self, "ou_theta", "a number in [0, 2]")
+        if self.eval_episodes > MAX_EVAL_EPISODES:
+            # An evaluation steps one environment per episode in lockstep.
+            _fail(self, "eval_episodes", f"an integer in [1, {MAX_EVAL_EPISODES}]")
+        if ":" in self.env_id:
+            # "module:Env-v0" makes Gymnasium import a module: a config (or a checkpoint's
+            # config) would run code. Register the environment and pass its id instead.
+            _fail(self, "env_id", "a registered Gymnasium id without a 'module:' prefix")
 
     def replace(self, **changes: Any) -> Config:
         """Returns a copy with ``changes`` applied (and validated)."""
@@ -108,17 +132,26 @@ class Config:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any], *, source: str = "config") -> Config:
-        """Builds a validated config from a mapping; unknown keys are an error."""
+        """Builds a validated config from a mapping; unknown keys are an error.
+
+        Raises:
+          ValueError: naming ``source`` and the field (unknown, wrong type or out of range).
+        """
+        if not isinstance(values, dict):
+            raise ValueError(f"{source}: expected a table of field = value, got {type(values).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
+        unknown = sorted((k for k in values if k not in names), key=str)
         if unknown:
             raise ValueError(
-                f"{source}: unknown field {unknown[0]!r}; allowed fields: {', '.join(sorted(names))}"
+                f"{source}: unknown field {_show(unknown[0])}; allowed fields: {', '.join(sorted(names))}"
             )
         values = dict(values)
         if isinstance(values.get("hidden_sizes"), list):
             values["hidden_sizes"] = tuple(values["hidden_sizes"])
-        return cls(**values)
+        try:
+            return cls(**values)
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Config:
@@ -129,15 +162,32 @@ class Config:
                 data = tomllib.load(f)
         except FileNotFoundError:
             raise ValueError(f"config file {str(path)!r} does not exist") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+        except OSError as e:
+            raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as e:
+            # ValueError: e.g. an integer literal over Python's digit limit.
+            raise ValueError(f"config file {str(path)!r} is not valid TOML: {_short(str(e))}") from None
         if set(data) == {"ddpg"} and isinstance(data["ddpg"], dict):
             data = data["ddpg"]
         return cls.from_dict(data, source=f"config file {str(path)!r}")
 
 
+def _short(text: str, limit: int = 80) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _show(value: Any) -> str:
+    """A short repr (huge integers and long strings would make a useless error line)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**18:
+        return f"<{'negative ' if value < 0 else ''}integer of {value.bit_length()} bits>"
+    try:
+        return _short(repr(value))
+    except ValueError:  # a nested huge integer
+        return f"<{type(value).__name__}>"
+
+
 def _fail(cfg: Config, name: str, allowed: str) -> None:
-    raise ValueError(f"{name}={getattr(cfg, name)!r} is invalid; allowed: {allowed}")
+    raise ValueError(f"{name}={_show(getattr(cfg, name))} is invalid; allowed: {allowed}")
 
 
 def _check_types(cfg: Config) -> None:
@@ -153,12 +203,21 @@ def _check_types(cfg: Config) -> None:
         elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int):
                 _fail(cfg, f.name, "an integer")
+            upper = UINT32_MAX if f.name in SEED_FIELDS else INT32_MAX
+            if value > upper:
+                _fail(cfg, f.name, f"an integer <= {upper}")
         elif isinstance(default, float):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 _fail(cfg, f.name, "a number")
-            if not math.isfinite(value):
+            try:
+                as_float = float(value)
+            except OverflowError:  # an integer beyond float range
+                as_float = math.inf
+            if not math.isfinite(as_float):
                 _fail(cfg, f.name, "a finite number")
-            object.__setattr__(cfg, f.name, float(value))
+            if abs(as_float) > FLOAT32_MAX:
+                _fail(cfg, f.name, f"a finite float32 number (|x| <= {FLOAT32_MAX:.4g})")
+            object.__setattr__(cfg, f.name, as_float)
         elif isinstance(default, str):
             if not isinstance(value, str) or not value:
                 _fail(cfg, f.name, "a non-empty string")
@@ -167,6 +226,8 @@ def _check_types(cfg: Config) -> None:
                 isinstance(h, int) and not isinstance(h, bool) for h in value
             ):
                 _fail(cfg, f.name, "a list of positive integers")
+            if any(h > INT32_MAX for h in value):
+                _fail(cfg, f.name, f"a list of positive integers <= {INT32_MAX}")
             object.__setattr__(cfg, f.name, tuple(value))
 
 

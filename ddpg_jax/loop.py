@@ -2,31 +2,84 @@
 
 Numpy lives at the edge: each environment step costs one jitted call, which adds the
 transition, learns, and returns the next action. The loop only scales actions to the
-environment's bounds, steps and resets the environment, and writes metrics.
+environment's bounds, steps and resets the environment, writes metrics, and keeps the
+run recoverable:
+
+- every ``checkpoint_every`` steps, at the end, and on SIGINT/SIGTERM it writes a
+  checkpoint (atomically) of everything that determines the rest of the run: the device
+  state, the next action, the environment's RNG state and position in its episode, the
+  loop's counters and evaluation history, and the length and hash of the metrics files;
+- ``train(..., resume=True)`` continues from the newest checkpoint, cutting the metrics
+  files back to what it covers, so that a stopped and resumed run writes the same files
+  and parameters, bit for bit, as one that never stopped;
+- the device state records the first step at which a loss or the action went
+  non-finite; the loop reads it (with a check of the parameters) where it syncs anyway,
+  at logging, evaluation and checkpoint points, and stops before a bad state is saved.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
+import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from ddpg_jax.checkpoint import (
+    CheckpointError,
+    checkpoint_path,
+    corrupt,
+    list_checkpoints,
+    load_checkpoint,
+    prune_checkpoints,
+    read_header,
+    remove_temporaries,
+    save_checkpoint,
+)
 from ddpg_jax.config import Config
-from ddpg_jax.envs import make_env, scale_action
+from ddpg_jax.envs import (
+    EnvSpec,
+    can_snapshot_mid_episode,
+    env_snapshot,
+    make_env,
+    restore_env,
+    scale_action,
+)
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
-from ddpg_jax.runlog import RunLog
+from ddpg_jax.runlog import RunLog, rewind
 from ddpg_jax.train_step import TrainState, TrainStep, make_train_step
 
-RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoint.npz",
-             "rewards.png", "timing.json")
+RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
+             "checkpoint.npz", "rewards.png", "timing.json")
+CHECKPOINT_DIR = "checkpoints"
+# Fields a resumed run may change: they decide when to stop and what to keep on disk,
+# never what the run computes.
+RESUME_MUTABLE = ("total_steps", "checkpoint_every", "keep_checkpoints")
+
+
+class TrainingInterrupted(Exception):
+    """SIGINT or SIGTERM stopped training; a checkpoint of the last finished step was written."""
+
+    def __init__(self, signum: int, step: int, checkpoint: Path | None, run_dir: Path):
+        self.signum, self.step, self.checkpoint, self.run_dir = signum, step, checkpoint, run_dir
+        self.exit_code = 128 + signum  # the shell's convention: 130 for SIGINT, 143 for SIGTERM
+        where = f"wrote {checkpoint}" if checkpoint else "no checkpoint written"
+        super().__init__(f"{signal.Signals(signum).name} at step {step}; {where}")
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss, the action or a parameter became non-finite; nothing after it was saved."""
 
 
 def default_run_dir(config: Config) -> Path:
@@ -36,11 +89,13 @@ def default_run_dir(config: Config) -> Path:
 def prepare_run_dir(run_dir: str | Path, overwrite: bool) -> Path:
     """Creates ``run_dir``; refuses to touch an earlier run's files unless ``overwrite``."""
     run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"run_dir={str(run_dir)!r} is a file; allowed: a directory")
     existing = [name for name in RUN_FILES if (run_dir / name).exists()]
     if existing and not overwrite:
         raise ValueError(
             f"run_dir={str(run_dir)!r} already holds a run ({existing[0]}); "
-            "allowed: a new directory, or pass --overwrite"
+            "allowed: a new directory, --resume to continue it, or --overwrite"
         )
     for name in existing:
         p = run_dir / name
@@ -49,15 +104,56 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool) -> Path:
     return run_dir
 
 
+def check_resources(config: Config, spec: EnvSpec) -> None:
+    """Refuses sizes that cannot fit in this machine's memory, naming the field to shrink.
+
+    A rough upper estimate: the buffer, eight float32 copies of the parameters (online,
+    target, two Adam moments, gradients, updates, ...) and a dozen batch-sized
+    activations per hidden unit.
+    """
+    o, a = spec.obs_dim, spec.act_dim
+    hidden = config.hidden_sizes
+
+    def mlp(n_in: int, n_out: int) -> int:
+        sizes = (n_in, *hidden, n_out)
+        return sum(i * j + j for i, j in zip(sizes[:-1], sizes[1:], strict=True))
+
+    parts = {
+        "buffer_size": 4 * config.buffer_size * (2 * o + a + 2),
+        "hidden_sizes": 4 * 8 * (mlp(o, a) + mlp(o + a, 1)),
+        "batch_size": 4 * 12 * config.batch_size * (sum(hidden) + o + a),
+    }
+    try:
+        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    total = sum(parts.values())
+    if total > 0.8 * available:
+        field = max(parts, key=parts.get)
+        value = getattr(config, field)
+        shown = list(value) if isinstance(value, tuple) else value
+        raise ValueError(
+            f"{field}={str(shown)[:60]} is invalid: the run would need about {total / 2**30:.1f} "
+            f"GiB of memory (obs_dim {o}, act_dim {a}), this machine has {available / 2**30:.1f} "
+            "GiB; allowed: a smaller buffer_size, hidden_sizes or batch_size"
+        )
+
+
 class _Progress:
     """A rich progress bar with the last episode return and env steps/s."""
 
-    def __init__(self, total: int, enabled: bool):
+    def __init__(self, total: int, enabled: bool, start: int = 0):
         self.enabled = enabled
         if not enabled:
             return
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         self.bar = Progress(
             TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
@@ -67,7 +163,8 @@ class _Progress:
             TimeElapsedColumn(), TimeRemainingColumn(),
             transient=False, console=None,
         )
-        self.task = self.bar.add_task("train", total=total, rate=0.0, ret=float("nan"), ev=float("nan"))
+        self.task = self.bar.add_task("train", total=total, completed=start, rate=0.0,
+                                      ret=float("nan"), ev=float("nan"))
         self.bar.start()
 
     def update(self, step: int, **fields: float) -> None:
@@ -85,53 +182,275 @@ class _Progress:
             self.bar.stop()
 
 
+class _StopSignals:
+    """SIGINT/SIGTERM ask the loop to stop after the current step; a second one stops now.
+
+    The handlers are installed only in the main thread (Python's rule) and the previous
+    ones are restored on exit."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self.previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            # Second signal: stop at once. Checkpoints are written to a temporary file
+            # and renamed, so whatever is cut short here cannot corrupt them.
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise SystemExit(128 + signum)
+        self.signum = signum
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+
+
+@dataclasses.dataclass
+class _Counters:
+    """What the host loop carries between steps, besides the device state."""
+
+    step: int = 0
+    episode: int = 0
+    ep_return: float = 0.0
+    ep_len: int = 0
+    evals: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    train_seconds: float = 0.0
+
+
+@dataclasses.dataclass
+class _ResumePoint:
+    path: Path
+    state: TrainState
+    action: jax.Array
+    obs: np.ndarray
+    counters: _Counters
+    log_position: dict[str, Any]
+
+
+def _template(ts: TrainStep, spec: EnvSpec) -> dict[str, Any]:
+    """The checkpointed pytree's shapes: the device state and the next action."""
+    return {
+        "state": jax.eval_shape(ts.init, jax.random.PRNGKey(0)),
+        "action": jax.ShapeDtypeStruct((spec.act_dim,), jnp.float32),
+    }
+
+
+def _same_run(saved: dict[str, Any], config: Config, path: Path) -> None:
+    """Raises unless the checkpoint's config is ``config`` up to ``RESUME_MUTABLE``."""
+    try:
+        saved_config = Config.from_dict(saved, source="its config")
+    except ValueError as e:
+        raise corrupt(path, e) from None
+    mine, theirs = config.to_dict(), saved_config.to_dict()
+    for name in mine:
+        if name not in RESUME_MUTABLE and mine[name] != theirs[name]:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} was written with another config: "
+                f"{name}={theirs[name]!r}, this run has {name}={mine[name]!r}"
+            )
+
+
+def _array_json(a: np.ndarray) -> dict[str, Any]:
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "values": a.ravel().tolist()}
+
+
+def _array_from_json(raw: Any, path: Path, what: str) -> np.ndarray:
+    try:
+        if not isinstance(raw, dict) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw["values"]
+        ):
+            raise ValueError("not a table of numbers")
+        dtype = np.dtype(raw["dtype"])
+        if dtype.kind not in "fiu":
+            raise ValueError(f"dtype {dtype} is not numeric")
+        return np.asarray(raw["values"], dtype).reshape([int(n) for n in raw["shape"]])
+    except Exception as e:
+        raise corrupt(path, f"{what}: {e}") from None
+
+
+def _counters_from(extra: dict[str, Any], path: Path) -> _Counters:
+    loop = extra.get("loop")
+
+    def bad(reason: str) -> CheckpointError:
+        return corrupt(path, f"loop state: {reason}")
+
+    if not isinstance(loop, dict):
+        raise bad("missing")
+    ints = {k: loop.get(k) for k in ("step", "episode", "ep_len")}
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in ints.values()):
+        raise bad(f"counters {ints} are not non-negative integers")
+    floats = {k: loop.get(k) for k in ("ep_return", "train_seconds")}
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in floats.values()):
+        raise bad(f"{floats} are not numbers")
+    evals = loop.get("evals")
+    if not isinstance(evals, list) or not all(
+        isinstance(e, dict) and isinstance(e.get("step"), int)
+        and isinstance(e.get("mean_return"), (int, float)) for e in evals
+    ):
+        raise bad("evaluation history is not a list of evaluations")
+    return _Counters(ints["step"], ints["episode"], float(floats["ep_return"]), ints["ep_len"],
+                     evals, float(floats["train_seconds"]))
+
+
+def _load_resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSpec, env) -> _ResumePoint:
+    """Reads and checks the newest checkpoint and puts ``env`` where it was; changes no file."""
+    found = list_checkpoints(run_dir / CHECKPOINT_DIR)
+    if not found:
+        raise ValueError(
+            f"run_dir={str(run_dir)!r} holds no checkpoint to resume from "
+            f"({CHECKPOINT_DIR}/step-*.npz); allowed: a run directory written by `ddpg-jax train`"
+        )
+    step, path = found[-1]
+    older = f"; delete it to resume from {found[-2][1].name}" if len(found) > 1 else ""
+    try:
+        tree, header = load_checkpoint(path, _template(ts, spec))
+        _same_run(header["config"], config, path)
+        extra = header["extra"]
+        counters = _counters_from(extra, path)
+        if counters.step != step or int(tree["state"].env_steps) != step:
+            raise corrupt(path, f"it holds step {counters.step}, not the step {step} of its name")
+        obs = _array_from_json(extra.get("loop", {}).get("obs"), path, "observation")
+        if obs.shape != (spec.obs_dim,):
+            raise corrupt(path, f"observation has shape {list(obs.shape)}, expected [{spec.obs_dim}]")
+        try:
+            replayed = restore_env(env, extra.get("env"), config.seed)
+        except ValueError as e:
+            raise CheckpointError(f"checkpoint {str(path)!r} cannot be resumed: {e}") from None
+        if replayed is not None and not np.array_equal(replayed, obs):
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} cannot be resumed: replaying the environment's "
+                "reset gave another observation"
+            )
+        if not isinstance(extra.get("metrics"), dict):
+            raise corrupt(path, "it does not record the metrics files' lengths")
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}{older}") from None
+    if config.total_steps < step:
+        raise ValueError(
+            f"total_steps={config.total_steps} is invalid for --resume: the checkpoint "
+            f"{str(path)!r} is at step {step}; allowed: total_steps >= {step}"
+        )
+    state = jax.device_put(tree["state"])
+    return _ResumePoint(path, state, jnp.asarray(tree["action"]), obs, counters, extra["metrics"])
+
+
+def resume_config(run_dir: str | Path) -> Config:
+    """The config of the newest checkpoint in ``run_dir`` (what ``--resume`` starts from).
+
+    Raises:
+      ValueError: no run there, or a checkpoint that cannot be read.
+    """
+    run_dir = Path(run_dir)
+    found = list_checkpoints(run_dir / CHECKPOINT_DIR)
+    if not found:
+        raise ValueError(
+            f"run_dir={str(run_dir)!r} holds no checkpoint to resume from "
+            f"({CHECKPOINT_DIR}/step-*.npz); allowed: a run directory written by `ddpg-jax train`"
+        )
+    path = found[-1][1]
+    header = read_header(path)
+    try:
+        return Config.from_dict(header["config"], source="its config")
+    except ValueError as e:
+        raise corrupt(path, e) from None
+
+
 def train(
     config: Config,
     run_dir: str | Path | None = None,
     *,
     overwrite: bool = False,
+    resume: bool = False,
     progress: bool | None = None,
     quiet: bool = False,
 ) -> dict[str, Any]:
     """Trains DDPG on ``config.env_id`` and writes the run directory.
 
     Writes ``config.json``, ``metrics.jsonl`` (episode, loss and evaluation records),
-    ``episodes.csv``, ``eval.json`` (the final evaluation), ``checkpoint.npz``,
-    ``rewards.png`` and ``timing.json`` (wall-clock figures, kept apart so the other
-    files are reproducible bit for bit).
+    ``episodes.csv``, ``checkpoints/step-*.npz`` (the newest ``keep_checkpoints``),
+    ``eval.json`` (the final evaluation), ``rewards.png`` and ``timing.json`` (wall-clock
+    figures, kept apart so the other files are reproducible bit for bit).
 
     Args:
       config: the run's config.
       run_dir: where to write (default ``runs/{env_id}-seed{seed}``).
       overwrite: replace an earlier run's files in ``run_dir``.
+      resume: continue the run in ``run_dir`` from its newest checkpoint; ``config`` may
+        differ from the run's only in ``RESUME_MUTABLE`` (e.g. a larger ``total_steps``).
       progress: show a progress bar (default: when stderr is a terminal).
       quiet: print nothing (not even the per-evaluation lines).
 
     Returns:
       The final evaluation (as in ``eval.json``) plus ``steps_per_second``.
+
+    Raises:
+      ValueError: a bad config, run directory or checkpoint (``CheckpointError``).
+      TrainingInterrupted: SIGINT/SIGTERM; the checkpoint was written first.
+      TrainingDiverged: a non-finite loss, action or parameter; the newest checkpoint is
+        the last good one.
     """
+    if resume and overwrite:
+        raise ValueError("--resume and --overwrite exclude each other; allowed: one of them")
     env, spec = make_env(config.env_id)  # fails early on a bad id or action space
-    run_dir = prepare_run_dir(run_dir or default_run_dir(config), overwrite)
+    try:
+        return _train(config, run_dir, env, spec, overwrite, resume, progress, quiet)
+    finally:
+        env.close()
+
+
+def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> dict[str, Any]:
+    check_resources(config, spec)
+    run_dir = Path(run_dir or default_run_dir(config))
+    ckpt_dir = run_dir / CHECKPOINT_DIR
+    ts = make_train_step(config, spec.obs_dim, spec.act_dim)
+
+    if resume:
+        if not run_dir.is_dir():
+            raise ValueError(f"run_dir={str(run_dir)!r} does not exist; nothing to resume")
+        point = _load_resume_point(run_dir, config, ts, spec, env)
+        if point.counters.step == config.total_steps and (run_dir / "eval.json").exists():
+            raise ValueError(
+                f"run_dir={str(run_dir)!r} has finished its total_steps={config.total_steps}; "
+                "allowed: --resume with a larger --total-steps"
+            )
+        # Every check passed: only now touch the files.
+        rewind(run_dir, point.log_position, source=f"checkpoint {str(point.path)!r}")
+        remove_temporaries(ckpt_dir)
+        state, action, obs, c = point.state, point.action, point.obs, point.counters
+        last_saved: Path | None = point.path
+    else:
+        run_dir = prepare_run_dir(run_dir, overwrite)
+        state, action, obs, c = ts.init(jax.random.PRNGKey(config.seed)), None, None, _Counters()
+        last_saved = None
     (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+
     if progress is None:
         progress = sys.stderr.isatty() and not quiet
-    bar = _Progress(config.total_steps, progress)
-
-    ts = make_train_step(config, spec.obs_dim, spec.act_dim)
+    bar = _Progress(config.total_steps, progress, c.step)
     step_fn = jax.jit(ts.step, donate_argnums=0)
     first_action = jax.jit(ts.first_action, donate_argnums=0)
     act = jax.jit(ts.agent.act)
-    state = ts.init(jax.random.PRNGKey(config.seed))
+    params_finite = jax.jit(lambda agent: {
+        name: jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(part)]))
+        for name, part in agent._asdict().items() if jax.tree.leaves(part) and name != "step"
+    })
 
-    def policy(obs):
-        return act(state.agent.actor_params, obs)
-
-    evals: list[dict[str, Any]] = []
+    def policy(o):
+        return act(state.agent.actor_params, o)
 
     def run_eval(step: int) -> dict[str, Any]:
         result = evaluate(policy, config.env_id, config.eval_episodes, config.eval_seed)
         log.write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
-        evals.append({"step": step, **result})
+        c.evals.append({"step": step, **result})
         if not quiet:
             extra = f", upright {result['upright_share']:.2f}" if "upright_share" in result else ""
             bar.log(f"step {step:>7d}  eval return {result['mean_return']:8.1f} "
@@ -139,62 +458,138 @@ def train(
         bar.update(step, ev=result["mean_return"])
         return result
 
+    def check_health(step: int) -> None:
+        """Raises TrainingDiverged if anything went non-finite (a host sync: call it only
+        where the loop syncs anyway)."""
+        first = {k: int(v) for k, v in jax.device_get(state.health)._asdict().items() if int(v)}
+        if first:
+            name = min(first, key=first.get)
+            where, what = first[name], f"{name} is non-finite"
+        else:
+            bad = [k for k, ok in jax.device_get(params_finite(state.agent)).items() if not ok]
+            if not bad:
+                return
+            where, what = step, f"{bad[0]} hold non-finite values (found at the check)"
+        log.flush()
+        kept = (f"the last good checkpoint is {last_saved}" if last_saved
+                else "no checkpoint was written")
+        raise TrainingDiverged(
+            f"step {where}: {what}; training stopped, {kept} "
+            "(a smaller actor_lr / critic_lr usually helps)"
+        )
+
+    reset_rng: dict[str, Any] | None = None  # np_random before the last reset (see env_snapshot)
+
+    def save(at_episode_start: bool) -> Path:
+        log.flush()
+        for f in (log._jsonl.file, log._csv.file):  # the checkpoint vouches for these bytes
+            os.fsync(f.fileno())
+        extra = {
+            "env_steps": c.step,
+            "episodes": c.episode,
+            "loop": {**dataclasses.asdict(c), "train_seconds": c.train_seconds + elapsed(),
+                     "obs": _array_json(np.asarray(obs))},
+            "env": env_snapshot(env, reset_rng if at_episode_start else None),
+            "metrics": log.position(),
+        }
+        path = save_checkpoint(checkpoint_path(ckpt_dir, c.step), {"state": state, "action": action},
+                               config.to_dict(), extra)
+        prune_checkpoints(ckpt_dir, config.keep_checkpoints)
+        return path
+
+    t_start = time.perf_counter()
+
+    def elapsed() -> float:
+        return time.perf_counter() - t_start
+
     low, high = spec.action_low, spec.action_high
-    with RunLog(run_dir) as log:
-        obs, _ = env.reset(seed=config.seed)
-        env.action_space.seed(config.seed)
-        if config.eval_every:
-            run_eval(0)
-        state, action = first_action(state, obs)
-        episode, ep_return, ep_len = 0, 0.0, 0
-        t_start = time.perf_counter()
-        losses = None
-        for t in range(1, config.total_steps + 1):
+    start_step = c.step
+    with RunLog(run_dir) as log, _StopSignals() as signals:
+        if action is None:  # a new run
+            obs, _ = env.reset(seed=config.seed)
+            env.action_space.seed(config.seed)
+            if config.eval_every:
+                run_eval(0)
+            state, action = first_action(state, obs)
+            t_start = time.perf_counter()
+        capturable = can_snapshot_mid_episode(env)  # after a reset: before it, state is None
+        pending = False  # a checkpoint is due; without a capturable state it waits for a reset
+        told = False
+        while c.step < config.total_steps:
+            c.step += 1
+            t = c.step
             a = np.asarray(action)
             next_obs, reward, terminated, truncated, _ = env.step(scale_action(a, low, high))
-            ep_return += float(reward)
-            ep_len += 1
-            if terminated or truncated:
+            c.ep_return += float(reward)
+            c.ep_len += 1
+            done = terminated or truncated
+            if done:
+                if not capturable:
+                    reset_rng = env.unwrapped.np_random.bit_generator.state
                 policy_obs, _ = env.reset()
             else:
                 policy_obs = next_obs
             packed = ts.pack(obs, a, reward, next_obs, terminated, truncated, policy_obs)
             state, action, losses = step_fn(state, packed)
             obs = policy_obs
-            if terminated or truncated:
-                episode += 1
-                log.write("episode", episode=episode, step=t, **{"return": ep_return}, length=ep_len)
-                bar.update(t, ret=ep_return, rate=t / (time.perf_counter() - t_start))
-                ep_return, ep_len = 0.0, 0
+            if done:
+                c.episode += 1
+                log.write("episode", episode=c.episode, step=t, **{"return": c.ep_return},
+                          length=c.ep_len)
+                bar.update(t, ret=c.ep_return, rate=(t - start_step) / max(elapsed(), 1e-9))
+                c.ep_return, c.ep_len = 0.0, 0
             if t % config.log_every == 0:
                 log.write("train", step=t, updates=int(state.agent.step),
                           **{k: float(v) for k, v in losses._asdict().items()})
+                check_health(t)
             if config.eval_every and t % config.eval_every == 0:
+                check_health(t)
                 run_eval(t)
                 log.flush()
-        seconds = time.perf_counter() - t_start
-        if not evals or evals[-1]["step"] != config.total_steps:
+            if (config.checkpoint_every and t % config.checkpoint_every == 0) or signals.signum:
+                pending = True
+            if pending and (capturable or done):
+                check_health(t)
+                last_saved = save(at_episode_start=done)
+                pending = False
+                if signals.signum:
+                    raise TrainingInterrupted(signals.signum, t, last_saved, run_dir)
+            elif signals.signum and not told:
+                told = True
+                bar.log("stopping at the end of this episode (this environment's state "
+                        "cannot be saved mid-episode); a second signal stops at once")
+        seconds = elapsed()
+        check_health(c.step)
+        if last_saved is None or last_saved != checkpoint_path(ckpt_dir, c.step):
+            # Before the final evaluation: a later --resume to more steps drops it, as a
+            # run that never stopped would not have made it.
+            last_saved = save(at_episode_start=c.ep_len == 0)
+        if not c.evals or c.evals[-1]["step"] != config.total_steps:
             run_eval(config.total_steps)
+        if signals.signum:
+            raise TrainingInterrupted(signals.signum, c.step, last_saved, run_dir)
     bar.stop()
-    env.close()
 
-    final = dict(evals[-1])
+    final = dict(c.evals[-1])
     final["convergence_step"] = convergence_step(
-        [e["step"] for e in evals], [e["mean_return"] for e in evals]
+        [e["step"] for e in c.evals], [e["mean_return"] for e in c.evals]
     )
-    final["best_mean_return"] = max(e["mean_return"] for e in evals)
+    final["best_mean_return"] = max(e["mean_return"] for e in c.evals)
     (run_dir / "eval.json").write_text(json.dumps(final, indent=2) + "\n")
-    save_checkpoint(run_dir / "checkpoint.npz", state, config.to_dict(),
-                    {"env_steps": config.total_steps, "episodes": episode})
     plot_runs([run_dir], run_dir / "rewards.png")
-    timing = {"train_seconds": seconds, "steps_per_second": config.total_steps / seconds,
-              "note": "wall-clock time of the training loop, evaluations included"}
+    steps = c.step - start_step
+    timing = {
+        "train_seconds": c.train_seconds + seconds,
+        "steps_per_second": steps / seconds if seconds > 0 and steps else math.nan,
+        "note": "wall-clock time of the training loop, evaluations included; "
+                "steps_per_second covers the last (resumed) part only",
+    }
     (run_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return {**final, "steps_per_second": timing["steps_per_second"], "run_dir": str(run_dir)}
 
 
-def load_run(run_dir: str | Path) -> tuple[Config, TrainStep, TrainState]:
-    """Loads a finished run's config and checkpointed state.
+def load_run(run_dir: str | Path, checkpoint: str | Path | None = None) -> tuple[Config, TrainStep, TrainState]:
+    """Loads a run's config and checkpointed state (by default its newest checkpoint).
 
     Raises:
       ValueError: a missing or invalid ``config.json``, or a bad checkpoint.
@@ -205,17 +600,17 @@ def load_run(run_dir: str | Path) -> tuple[Config, TrainStep, TrainState]:
         raise ValueError(f"run_dir={str(run_dir)!r} holds no config.json; not a ddpg_jax run directory")
     try:
         values = json.loads(config_path.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{str(config_path)!r} is not valid JSON: {e}") from None
     config = Config.from_dict(values, source=str(config_path))
+    if checkpoint is None:
+        found = list_checkpoints(run_dir / CHECKPOINT_DIR)
+        if not found:
+            raise ValueError(f"run_dir={str(run_dir)!r} holds no checkpoint ({CHECKPOINT_DIR}/step-*.npz)")
+        checkpoint = found[-1][1]
     env, spec = make_env(config.env_id)
     env.close()
     ts = make_train_step(config, spec.obs_dim, spec.act_dim)
-    template = jax.eval_shape(ts.init, jax.random.PRNGKey(0))
-    state, header = load_checkpoint(run_dir / "checkpoint.npz", template)
-    if header.get("config") != config.to_dict():
-        raise CheckpointError(
-            f"checkpoint {str(run_dir / 'checkpoint.npz')!r} was written with another config "
-            f"than {str(config_path)!r}"
-        )
-    return config, ts, state
+    tree, header = load_checkpoint(checkpoint, _template(ts, spec))
+    _same_run(header["config"], config, Path(checkpoint))
+    return config, ts, jax.device_put(tree["state"])

@@ -2,17 +2,25 @@
 
 Records hold only quantities the algorithm determines (no wall-clock times), so that the
 same seed on the same machine writes identical files.
+
+A checkpoint records ``RunLog.position()``: each file's length and the SHA-256 of its
+contents at that moment. Resuming calls ``rewind`` with it, which checks that the files
+still begin with exactly those bytes and cuts off whatever was written after the
+checkpoint, so a resumed run appends to the files as if it had never stopped.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import json
 import math
 from pathlib import Path
 from typing import Any
 
 EPISODE_FIELDS = ("episode", "step", "return", "length")
+LOG_FILES = ("metrics.jsonl", "episodes.csv")
 
 
 def _clean(value: Any) -> Any:
@@ -21,40 +29,122 @@ def _clean(value: Any) -> Any:
     return value
 
 
+class _Appender:
+    """A file opened for appending bytes that knows its length and running SHA-256."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.sha = hashlib.sha256()
+        self.size = 0
+        if path.exists():
+            with path.open("rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    self.sha.update(chunk)
+                    self.size += len(chunk)
+        self.file = path.open("ab")
+
+    def write(self, text: str) -> None:
+        data = text.encode("utf-8")
+        self.file.write(data)
+        self.sha.update(data)
+        self.size += len(data)
+
+    def position(self) -> dict[str, Any]:
+        return {"bytes": self.size, "sha256": self.sha.hexdigest()}
+
+
 class RunLog:
     """Appends records to ``metrics.jsonl`` and episode rows to ``episodes.csv``."""
 
     def __init__(self, run_dir: str | Path):
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
-        self._jsonl = (run_dir / "metrics.jsonl").open("a", encoding="utf-8")
-        csv_path = run_dir / "episodes.csv"
-        new_csv = not csv_path.exists() or csv_path.stat().st_size == 0
-        self._csv_file = csv_path.open("a", newline="", encoding="utf-8")
-        self._csv = csv.writer(self._csv_file)
-        if new_csv:
-            self._csv.writerow(EPISODE_FIELDS)
+        self._jsonl = _Appender(run_dir / "metrics.jsonl")
+        self._csv = _Appender(run_dir / "episodes.csv")
+        if self._csv.size == 0:
+            self._csv.write(_csv_row(EPISODE_FIELDS))
 
     def write(self, kind: str, **fields: Any) -> None:
         """Writes one record ``{"kind": kind, **fields}``."""
         record = {"kind": kind, **{k: _clean(v) for k, v in fields.items()}}
         self._jsonl.write(json.dumps(record) + "\n")
         if kind == "episode":
-            self._csv.writerow([fields[k] for k in EPISODE_FIELDS])
+            self._csv.write(_csv_row([fields[k] for k in EPISODE_FIELDS]))
+
+    def position(self) -> dict[str, dict[str, Any]]:
+        """Length and SHA-256 of what has been written to each file (for a checkpoint)."""
+        return {"metrics.jsonl": self._jsonl.position(), "episodes.csv": self._csv.position()}
 
     def flush(self) -> None:
-        self._jsonl.flush()
-        self._csv_file.flush()
+        self._jsonl.file.flush()
+        self._csv.file.flush()
 
     def close(self) -> None:
-        self._jsonl.close()
-        self._csv_file.close()
+        self._jsonl.file.close()
+        self._csv.file.close()
 
     def __enter__(self) -> RunLog:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _csv_row(values) -> str:
+    out = io.StringIO()
+    csv.writer(out).writerow(values)
+    return out.getvalue()
+
+
+def rewind(run_dir: str | Path, position: Any, source: str = "the checkpoint") -> None:
+    """Cuts ``metrics.jsonl`` and ``episodes.csv`` back to ``position`` (from ``RunLog.position``).
+
+    Both files are checked before either is changed.
+
+    Raises:
+      ValueError: a file is missing, shorter than ``position`` says, or its first
+        bytes differ from what ``source`` recorded (truncated, edited or replaced).
+    """
+    run_dir = Path(run_dir)
+    cuts = []
+    for name in LOG_FILES:
+        path = run_dir / name
+        entry = position.get(name) if isinstance(position, dict) else None
+        if not (
+            isinstance(entry, dict)
+            and isinstance(entry.get("bytes"), int)
+            and entry["bytes"] >= 0
+            and isinstance(entry.get("sha256"), str)
+        ):
+            raise ValueError(f"{source} does not record the length of {name}")
+        want = entry["bytes"]
+        if not path.exists():
+            raise ValueError(f"{str(path)!r} does not exist; {source} covers {want} bytes of it")
+        size = path.stat().st_size
+        if size < want:
+            raise ValueError(
+                f"{str(path)!r} is truncated: {size} bytes, but {source} covers {want}; "
+                "cannot resume this run exactly"
+            )
+        sha = hashlib.sha256()
+        with path.open("rb") as f:
+            left = want
+            while left:
+                chunk = f.read(min(left, 1 << 20))
+                if not chunk:
+                    break
+                sha.update(chunk)
+                left -= len(chunk)
+        if sha.hexdigest() != entry["sha256"]:
+            raise ValueError(
+                f"{str(path)!r} differs from what {source} recorded (edited or replaced); "
+                "cannot resume this run exactly"
+            )
+        cuts.append((path, want, size))
+    for path, want, size in cuts:
+        if size != want:
+            with path.open("r+b") as f:
+                f.truncate(want)
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:

@@ -24,6 +24,18 @@ from ddpg_jax.noise import Noise, make_noise
 from ddpg_jax.replay.ring import RingBuffer, RingState, Transition, make_ring_buffer
 
 
+class Health(NamedTuple):
+    """The env step at which each quantity was first non-finite (int32 [], 0: never).
+
+    Kept on the device and updated inside the step, so watching for divergence costs no
+    host sync; the loop reads it where it syncs anyway (logging, checkpoints)."""
+
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array
+    action: jax.Array
+
+
 class TrainState(NamedTuple):
     """The whole state of a training run that lives on the device."""
 
@@ -32,6 +44,7 @@ class TrainState(NamedTuple):
     noise: jax.Array
     key: jax.Array
     env_steps: jax.Array  # int32 [], transitions added so far
+    health: Health
 
 
 class Losses(NamedTuple):
@@ -101,6 +114,7 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
             noise=noise.init(dtype),
             key=run_key,
             env_steps=jnp.zeros((), jnp.int32),
+            health=Health(*(jnp.zeros((), jnp.int32) for _ in Health._fields)),
         )
 
     def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
@@ -191,7 +205,12 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
         action, noise_state = explore(
             act_key, agent_state.actor_params, packed[sl_policy], noise_state, env_steps
         )
-        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps)
+        values = (losses.critic_loss, losses.actor_loss, losses.q_mean, action)
+        health = Health(*(
+            jnp.where((first == 0) & ~jnp.all(jnp.isfinite(v)), env_steps, first)
+            for first, v in zip(state.health, values, strict=True)
+        ))
+        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps, health)
         return new_state, action, losses
 
     return TrainStep(init, first_action, step, pack, agent, buffer, noise)

@@ -1,5 +1,22 @@
-"""Environment helpers: checked construction, action scaling, Pendulum's angle."""
+"""Environment helpers: checked construction, action scaling, Pendulum's angle, and
+snapshots of an environment's RNG and episode state as data."""
 
-from ddpg_jax.envs.gym_env import EnvSpec, make_env, pendulum_angle, scale_action
+from ddpg_jax.envs.gym_env import (
+    EnvSpec,
+    can_snapshot_mid_episode,
+    env_snapshot,
+    make_env,
+    pendulum_angle,
+    restore_env,
+    scale_action,
+)
 
-__all__ = ["EnvSpec", "make_env", "pendulum_angle", "scale_action"]
+__all__ = [
+    "EnvSpec",
+    "can_snapshot_mid_episode",
+    "env_snapshot",
+    "make_env",
+    "pendulum_angle",
+    "restore_env",
+    "scale_action",
+]

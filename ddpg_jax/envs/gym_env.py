@@ -1,8 +1,15 @@
-"""Gymnasium environments, checked at construction so bad ids fail with one clear line."""
+"""Gymnasium environments, checked at construction so bad ids fail with one clear line.
+
+``env_snapshot`` / ``restore_env`` save and restore what determines an environment's
+future as plain JSON-able data (never pickle): the bit-generator states of its
+``np_random`` and action space, and, where the environment keeps its physical state in a
+float array ``unwrapped.state`` (the classic-control tasks, Pendulum among them), that
+state and the time limit's step count, so a run can stop and resume mid-episode.
+"""
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -26,9 +33,10 @@ def make_env(env_id: str, render_mode: str | None = None) -> tuple[gym.Env, EnvS
     """
     try:
         env = gym.make(env_id, render_mode=render_mode)
-    except gym.error.Error as e:
+    except Exception as e:  # gym.error.Error for unknown ids; others for odd strings
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise ValueError(
-            f"env_id={env_id!r} is not a registered Gymnasium environment ({e}); "
+            f"env_id={env_id!r} is not a registered Gymnasium environment ({reason}); "
             "allowed: an id with a continuous Box action space, e.g. 'Pendulum-v1'"
         ) from None
     act_space, obs_space = env.action_space, env.observation_space
@@ -68,3 +76,126 @@ def pendulum_angle(obs: np.ndarray) -> np.ndarray:
     """θ in (-π, π] from Pendulum's observation ``[cos θ, sin θ, θ̇]`` (0 is upright)."""
     obs = np.asarray(obs)
     return np.arctan2(obs[..., 1], obs[..., 0])
+
+
+def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, gym.wrappers.TimeLimit):
+            return env
+        env = env.env
+    return None
+
+
+def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    return rng.bit_generator.state
+
+
+def _rng_from_state(like: np.random.Generator, state: Any) -> np.random.Generator:
+    """A new generator of ``like``'s kind set to ``state``; raises ValueError if it is not one."""
+    rng = np.random.Generator(type(like.bit_generator)())
+    try:
+        rng.bit_generator.state = state
+    except Exception as e:  # numpy raises ValueError, TypeError or KeyError here
+        raise ValueError(f"invalid {type(like.bit_generator).__name__} state ({e})") from None
+    return rng
+
+
+def can_snapshot_mid_episode(env: gym.Env) -> bool:
+    """Whether ``env_snapshot`` captures a position inside an episode (else only at resets)."""
+    state = getattr(env.unwrapped, "state", None)
+    return isinstance(state, np.ndarray) and state.dtype.kind == "f"
+
+
+def env_snapshot(env: gym.Env, reset_rng: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The environment's future as JSON-able data.
+
+    Args:
+      env: an environment that has been reset.
+      reset_rng: for environments without a capturable state: the ``np_random`` state
+        just before the ``reset()`` that began the current episode, whose first
+        observation is the current one. ``restore_env`` then replays that reset.
+
+    Returns:
+      ``{"np_random", "action_space_rng"}`` plus ``{"state", "elapsed_steps"}``
+      (mid-episode) or ``{"reset_rng"}`` (at an episode start); with neither, the
+      position in the episode is lost (``restore_env`` refuses such a snapshot).
+    """
+    snap: dict[str, Any] = {
+        "np_random": _rng_state(env.unwrapped.np_random),
+        "action_space_rng": _rng_state(env.action_space.np_random),
+    }
+    if can_snapshot_mid_episode(env):
+        state = env.unwrapped.state
+        limit = _time_limit(env)
+        # tolist() gives Python floats, which JSON writes with round-trip precision.
+        snap["state"] = {"dtype": state.dtype.str, "values": state.tolist()}
+        snap["elapsed_steps"] = None if limit is None else int(limit._elapsed_steps)
+    elif reset_rng is not None:
+        snap["reset_rng"] = reset_rng
+    return snap
+
+
+def restore_env(env: gym.Env, snap: Any, seed: int) -> np.ndarray | None:
+    """Puts a new environment where ``env_snapshot`` left one.
+
+    A bad snapshot raises ``ValueError``; use a fresh ``env`` and drop it on error.
+
+    Args:
+      env: a fresh environment from ``make_env`` (this resets it with ``seed`` first).
+      snap: what ``env_snapshot`` returned (read back from JSON).
+      seed: the run's seed.
+
+    Returns:
+      The observation of the replayed reset (``reset_rng`` snapshots), else None.
+
+    Raises:
+      ValueError: a snapshot that does not fit this environment.
+    """
+    env.reset(seed=seed)
+    if not isinstance(snap, dict):
+        raise ValueError("environment snapshot is not a table")
+    u = env.unwrapped
+    try:
+        np_random = _rng_from_state(u.np_random, snap["np_random"])
+        action_rng = _rng_from_state(env.action_space.np_random, snap["action_space_rng"])
+    except KeyError as e:
+        raise ValueError(f"environment snapshot lacks {e}") from None
+    limit = _time_limit(env)
+    if "state" in snap:
+        if not can_snapshot_mid_episode(env):
+            raise ValueError("environment snapshot holds a state, but this environment has none")
+        raw, elapsed = snap["state"], snap.get("elapsed_steps")
+        current = u.state
+        if (
+            not isinstance(raw, dict)
+            or raw.get("dtype") != current.dtype.str
+            or not isinstance(raw.get("values"), list)
+            or len(raw["values"]) != current.size
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw["values"])
+        ):
+            raise ValueError(
+                f"environment state does not fit {current.dtype}{list(current.shape)}"
+            )
+        if limit is not None and not (
+            isinstance(elapsed, int) and not isinstance(elapsed, bool)
+            and 0 <= elapsed < (limit._max_episode_steps or 2**62)
+        ):
+            raise ValueError(f"elapsed_steps={elapsed!r} does not fit the time limit")
+        u.state = np.asarray(raw["values"], current.dtype).reshape(current.shape)
+        if limit is not None:
+            limit._elapsed_steps = elapsed
+        u.np_random = np_random
+        env.action_space.np_random.bit_generator.state = action_rng.bit_generator.state
+        return None
+    if "reset_rng" in snap:
+        reset_rng = _rng_from_state(u.np_random, snap["reset_rng"])
+        u.np_random = reset_rng
+        obs, _ = env.reset()
+        if _rng_state(u.np_random) != snap["np_random"]:
+            raise ValueError("replaying the reset did not reproduce the environment's RNG state")
+        env.action_space.np_random.bit_generator.state = action_rng.bit_generator.state
+        return obs
+    raise ValueError(
+        "it was written mid-episode of an environment whose state cannot be captured; "
+        "only its checkpoints at episode starts can be resumed"
+    )
