@@ -184,11 +184,12 @@ class _Archive:
                     shape, _, dtype = np.lib.format.read_array_header_2_0(f)
                 else:
                     raise ValueError(f"unsupported .npy version {version}")
-        except CheckpointError:
-            raise
         except Exception as e:
             raise self.corrupt(f"{name}: {e}") from None
-        return tuple(shape), np.dtype(dtype)
+        dtype = np.dtype(dtype)
+        if dtype.hasobject:
+            raise self.corrupt(f"{name} holds pickled Python objects (never loaded)")
+        return tuple(shape), dtype
 
     def read(self, name: str) -> np.ndarray:
         try:

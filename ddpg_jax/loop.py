@@ -185,8 +185,9 @@ class _Progress:
 class _StopSignals:
     """SIGINT/SIGTERM ask the loop to stop after the current step; a second one stops now.
 
-    The handlers are installed only in the main thread (Python's rule) and the previous
-    ones are restored on exit."""
+    The handlers are installed only in the main thread (Python's rule), never over an
+    ignored signal (``nohup``, or a shell's background job), and the previous ones are
+    restored on exit."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -197,7 +198,8 @@ class _StopSignals:
     def __enter__(self) -> _StopSignals:
         if threading.current_thread() is threading.main_thread():
             for s in self.SIGNALS:
-                self.previous[s] = signal.signal(s, self._handle)
+                if signal.getsignal(s) is not signal.SIG_IGN:
+                    self.previous[s] = signal.signal(s, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
@@ -312,8 +314,12 @@ def _load_resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSp
     step, path = found[-1]
     older = f"; delete it to resume from {found[-2][1].name}" if len(found) > 1 else ""
     try:
+        header = read_header(path)
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}{older}") from None
+    _same_run(header["config"], config, path)  # before the arrays: name the field, not a leaf
+    try:
         tree, header = load_checkpoint(path, _template(ts, spec))
-        _same_run(header["config"], config, path)
         extra = header["extra"]
         counters = _counters_from(extra, path)
         if counters.step != step or int(tree["state"].env_steps) != step:
@@ -436,6 +442,8 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     if progress is None:
         progress = sys.stderr.isatty() and not quiet
     bar = _Progress(config.total_steps, progress, c.step)
+    if resume and not quiet:
+        bar.log(f"resuming {run_dir} from {last_saved.name} (step {c.step})")
     step_fn = jax.jit(ts.step, donate_argnums=0)
     first_action = jax.jit(ts.first_action, donate_argnums=0)
     act = jax.jit(ts.agent.act)

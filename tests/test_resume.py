@@ -1,0 +1,357 @@
+"""Runs that survive: exact resume after a clean stop, SIGINT, SIGTERM and SIGKILL (also
+in the middle of a checkpoint write), a non-finite stop that keeps the last good
+checkpoint, and bad checkpoints or metrics files refused with one line.
+
+"Exact" is bitwise on CPU: a stopped-and-resumed run writes the same metrics.jsonl,
+episodes.csv and eval.json, and ends with the same parameters, optimizer states, buffer
+and keys, as one that never stopped. Runs are small (32-32 networks, ~1 200 steps) so
+the whole file takes seconds; the 6 000-step default-size comparison is in the README.
+"""
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ddpg_jax
+from ddpg_jax.checkpoint import CheckpointError, list_checkpoints, load_checkpoint, read_header
+from ddpg_jax.cli import main
+from ddpg_jax.config import Config
+from ddpg_jax.evaluate import evaluate
+from ddpg_jax.loop import load_run, train
+
+ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
+TOTAL = 1200
+K = 300
+CONFIG = Config(
+    total_steps=TOTAL, hidden_sizes=(32, 32), buffer_size=2000, batch_size=32,
+    learning_starts=64, eval_every=500, eval_episodes=2, log_every=100, checkpoint_every=K,
+)
+FLAGS = [
+    "--hidden-sizes", "32", "32", "--buffer-size", "2000", "--batch-size", "32",
+    "--learning-starts", "64", "--eval-every", "500", "--eval-episodes", "2",
+    "--log-every", "100", "--checkpoint-every", str(K), "--no-progress",
+]
+
+
+_CACHE: list[Path] = []
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compilation_cache(tmp_path_factory):
+    """A persistent XLA cache shared by this file's subprocesses: on 2 cores each process
+    would otherwise spend ~5 s compiling the same eager init ops and train step."""
+    _CACHE.append(tmp_path_factory.mktemp("xla-cache"))
+    yield
+    _CACHE.pop()
+
+
+def _env():
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    env.pop("XLA_FLAGS", None)
+    if _CACHE:
+        env.update(
+            JAX_COMPILATION_CACHE_DIR=str(_CACHE[-1]),
+            JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+            JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+        )
+    return env
+
+
+def _cli(*args, **kw):
+    return subprocess.Popen(
+        [sys.executable, "-m", "ddpg_jax.cli", *args], env=_env(), cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+    )
+
+
+def _wait_for_checkpoint(run_dir: Path, step: int, proc, timeout=120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not any(s >= step for s, _ in list_checkpoints(run_dir / "checkpoints")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.02)
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as npz:
+        return {k: npz[k] for k in npz.files if k != "__header__"}
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    for name in ("metrics.jsonl", "episodes.csv", "eval.json"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    (sa, pa), (sb, pb) = list_checkpoints(a / "checkpoints")[-1], list_checkpoints(b / "checkpoints")[-1]
+    assert sa == sb == TOTAL
+    xa, xb = _arrays(pa), _arrays(pb)
+    assert xa.keys() == xb.keys()
+    for k in xa:
+        assert xa[k].dtype == xb[k].dtype and np.array_equal(xa[k], xb[k]), k
+
+
+def _run(*args, timeout=180) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, *args], env=_env(), cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+    return proc
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    """The run that never stopped (a subprocess, so its compilations fill the cache)."""
+    run_dir = tmp_path_factory.mktemp("straight") / "run"
+    proc = _run("-m", "ddpg_jax.cli", "train", "--total-steps", str(TOTAL), "--run-dir", str(run_dir), *FLAGS)
+    assert proc.returncode == 0, proc.stderr
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def stopped(tmp_path_factory, reference) -> Path:
+    """A run stopped after 700 steps (mid-episode), with checkpoints at 300, 600, 700."""
+    run_dir = tmp_path_factory.mktemp("stopped") / "run"
+    proc = _run("-m", "ddpg_jax.cli", "train", "--total-steps", "700", "--run-dir", str(run_dir), *FLAGS)
+    assert proc.returncode == 0, proc.stderr
+    return run_dir
+
+
+@pytest.fixture
+def stopped_copy(stopped, tmp_path) -> Path:
+    run_dir = tmp_path / "run"
+    shutil.copytree(stopped, run_dir)
+    return run_dir
+
+
+def _files(run_dir: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted(run_dir.rglob("*")) if p.is_file()}
+
+
+def _error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def _stopped_at(err: str, sig: signal.Signals) -> int:
+    line = err.strip().splitlines()[-1]
+    assert line.startswith(f"ddpg-jax train: interrupted: {sig.name} at step "), err
+    return int(line.split(" at step ")[1].split(";")[0])
+
+
+def test_stop_then_resume_is_bitwise_identical(reference, stopped_copy):
+    assert [s for s, _ in list_checkpoints(stopped_copy / "checkpoints")] == [300, 600, 700]
+    train(CONFIG, stopped_copy, resume=True, quiet=True, progress=False)
+    assert_same_run(reference, stopped_copy)
+    # the final evaluation of the 700-step run is not in the resumed run's records
+    assert all(r["step"] != 700 for r in map(json.loads, (stopped_copy / "metrics.jsonl").open())
+               if r["kind"] == "eval")
+    assert [s for s, _ in list_checkpoints(stopped_copy / "checkpoints")] == [700, 900, 1200]
+
+
+def test_sigint_at_a_random_step_then_a_double_sigint_then_resume(reference, tmp_path):
+    """SIGINT at a random step: exit 130 with a checkpoint of that step. Resumed, a double
+    SIGINT exits at once, corrupting nothing. Resumed again: the same run, bit for bit."""
+    run_dir = tmp_path / "run"
+    rng = random.Random()
+    proc = _cli("train", "--total-steps", str(TOTAL), "--run-dir", str(run_dir), *FLAGS)
+    _wait_for_checkpoint(run_dir, K, proc)
+    time.sleep(rng.uniform(0.0, 0.3))
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    step = _stopped_at(err, signal.SIGINT)
+    assert K <= step < TOTAL
+    assert list_checkpoints(run_dir / "checkpoints")[-1][0] == step  # saved where it stopped
+
+    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    _wait_for_checkpoint(run_dir, (step // K + 1) * K, proc)
+    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert f"from step-{step:010d}.npz (step {step})" in err
+    for _, path in list_checkpoints(run_dir / "checkpoints"):  # every checkpoint is whole
+        read_header(path)
+        _arrays(path)
+
+    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert_same_run(reference, run_dir)
+
+
+# Kills itself with SIGKILL half-way through writing its second checkpoint's file.
+_KILL_IN_WRITE = """
+import io, os, signal, sys
+import numpy as np
+real_savez, calls = np.savez, []
+def savez(f, **arrays):
+    calls.append(1)
+    if len(calls) < 2:
+        return real_savez(f, **arrays)
+    buf = io.BytesIO()
+    real_savez(buf, **arrays)
+    f.write(buf.getvalue()[: len(buf.getvalue()) // 2])
+    f.flush()
+    os.kill(os.getpid(), signal.SIGKILL)
+np.savez = savez
+from ddpg_jax.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_path):
+    """Killed while writing a checkpoint: the half-written file is no checkpoint and the
+    previous one is whole. Resumed, then SIGTERM (exit 143), resumed, then SIGKILL at a
+    random moment (at most K steps lost), resumed: the same run, bit for bit."""
+    run_dir = tmp_path / "run"
+    ckpt_dir = run_dir / "checkpoints"
+    rng = random.Random()
+    proc = _run("-c", _KILL_IN_WRITE, "train", "--total-steps", str(TOTAL), "--run-dir",
+                str(run_dir), *FLAGS)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert [s for s, _ in list_checkpoints(ckpt_dir)] == [K]
+    (tmp,) = ckpt_dir.glob("*.tmp")
+    assert tmp.name.startswith(f"step-{2 * K:010d}.npz.")
+    load_run(run_dir)  # the previous checkpoint is whole
+
+    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    _wait_for_checkpoint(run_dir, 2 * K, proc)
+    assert not list(ckpt_dir.glob("*.tmp"))  # the resume cleaned up
+    time.sleep(rng.uniform(0.0, 0.2))
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert f"(step {K})" in err
+    step = _stopped_at(err, signal.SIGTERM)
+    assert list_checkpoints(ckpt_dir)[-1][0] == step
+
+    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    _wait_for_checkpoint(run_dir, (step // K + 1) * K, proc)
+    time.sleep(rng.uniform(0.0, 0.2))
+    proc.kill()
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    last = list_checkpoints(ckpt_dir)[-1][0]
+    assert last >= (step // K + 1) * K
+    for _, path in list_checkpoints(ckpt_dir):
+        _arrays(path)
+
+    train(CONFIG, run_dir, resume=True, quiet=True, progress=False)
+    assert_same_run(reference, run_dir)
+
+
+def test_non_finite_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = _run("-m", "ddpg_jax.cli", "train", "--run-dir", str(run_dir), "--total-steps", "900",
+                *FLAGS, "--critic-lr", "1e30", "--learning-starts", "400")
+    assert proc.returncode == 1, proc.stderr
+    line = proc.stderr.strip().splitlines()[-1]
+    assert line.startswith("ddpg-jax train: error: step 400: actor_loss is non-finite"), line
+    assert "step-0000000300.npz" in line and "Traceback" not in proc.stderr
+    assert [s for s, _ in list_checkpoints(run_dir / "checkpoints")] == [K]
+    config, ts, state = load_run(run_dir)  # the last good checkpoint loads and evaluates
+    result = evaluate(lambda o: ts.agent.act(state.agent.actor_params, o), config.env_id, 2, 0)
+    assert np.isfinite(result["mean_return"])
+    assert main(["evaluate", str(run_dir), "--episodes", "1"]) == 0
+
+
+def _truncate(p: Path):
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+
+
+def _flip(p: Path):
+    data = bytearray(p.read_bytes())
+    mid = len(data) // 2
+    data[mid: mid + 256] = bytes(b ^ 0xFF for b in data[mid: mid + 256])
+    p.write_bytes(bytes(data))
+
+
+def _version(p: Path):
+    arrays = dict(np.load(p))
+    header = json.loads(arrays["__header__"].tobytes())
+    header["version"] = 99
+    arrays["__header__"] = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    with open(p, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def _pickle(p: Path):
+    import pickle
+
+    p.write_bytes(pickle.dumps({"a": 1}))
+
+
+@pytest.mark.parametrize("damage, reason", [
+    (_truncate, "is corrupt or not a ddpg_jax checkpoint"),
+    (_flip, "is corrupt or not a ddpg_jax checkpoint"),
+    (_pickle, "is corrupt or not a ddpg_jax checkpoint"),
+    (_version, "has format version 99"),
+])
+def test_bad_newest_checkpoint_is_refused_with_one_line(stopped_copy, capsys, damage, reason):
+    newest = list_checkpoints(stopped_copy / "checkpoints")[-1][1]
+    damage(newest)
+    before = _files(stopped_copy)
+    for argv in (["train", "--resume", str(stopped_copy), "--total-steps", "900", "--no-progress"],
+                 ["evaluate", str(stopped_copy)]):
+        assert main(argv) == 2
+        line = _error_line(capsys)
+        assert str(newest) in line and reason in line, line
+    assert _files(stopped_copy) == before  # nothing half-loaded, nothing touched
+
+
+def test_resume_with_another_config_names_the_field(stopped_copy, capsys):
+    before = _files(stopped_copy)
+    assert main(["train", "--resume", str(stopped_copy), "--hidden-sizes", "64", "64"]) == 2
+    line = _error_line(capsys)
+    assert "was written with another config: hidden_sizes=[32, 32]" in line
+    with pytest.raises(CheckpointError, match="another config: gamma"):
+        train(CONFIG.replace(gamma=0.9), stopped_copy, resume=True, quiet=True)
+    assert _files(stopped_copy) == before
+
+
+def test_resume_with_truncated_metrics_is_refused(stopped_copy, capsys):
+    _truncate(stopped_copy / "metrics.jsonl")
+    before = _files(stopped_copy)
+    assert main(["train", "--resume", str(stopped_copy), "--total-steps", "900"]) == 2
+    line = _error_line(capsys)
+    assert "metrics.jsonl" in line and "is truncated" in line
+    assert _files(stopped_copy) == before
+
+
+def test_run_dir_is_never_overwritten(stopped_copy, tmp_path, capsys):
+    before = _files(stopped_copy)
+    assert main(["train", "--run-dir", str(stopped_copy), "--total-steps", "100", *FLAGS]) == 2
+    assert "already holds a run" in _error_line(capsys)
+    assert main(["train", "--resume", str(stopped_copy), "--overwrite"]) == 2
+    assert "exclude each other" in _error_line(capsys)
+    assert main(["train", "--resume", str(tmp_path / "empty")]) == 2
+    assert "holds no checkpoint" in _error_line(capsys)
+    assert _files(stopped_copy) == before
+
+
+def test_checkpoint_holds_the_whole_run(stopped):
+    _, path = list_checkpoints(stopped / "checkpoints")[-1]
+    header = read_header(path)
+    extra = header["extra"]
+    assert header["config"] == CONFIG.replace(total_steps=700).to_dict()
+    assert extra["env_steps"] == 700 and extra["loop"]["step"] == 700
+    assert extra["loop"]["ep_len"] == 100  # mid-episode
+    assert {"np_random", "action_space_rng", "state", "elapsed_steps"} <= set(extra["env"])
+    assert extra["env"]["elapsed_steps"] == 100
+    assert set(extra["metrics"]) == {"metrics.jsonl", "episodes.csv"}
+    names = set(_arrays(path))
+    for part in ("agent.actor_params", "agent.critic_target", "agent.actor_opt", "buffer.data",
+                 "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']"):
+        assert any(part in n for n in names), part
+    config, ts, state = load_run(stopped)
+    assert int(state.env_steps) == 700
+    with pytest.raises(CheckpointError):
+        load_checkpoint(path, {"x": np.zeros(1)})
