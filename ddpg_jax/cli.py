@@ -72,8 +72,6 @@ def _parse(cls, argv: list[str], default, prog: str):
 
 
 def _train(argv: list[str]) -> int:
-    from ddpg_jax.loop import TrainingDiverged, TrainingInterrupted, resume_config, train
-
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--config", type=Path, default=None)
     pre.add_argument("--resume", type=Path, default=None)
@@ -81,6 +79,8 @@ def _train(argv: list[str]) -> int:
     if known.resume and known.config:
         raise ValueError("--resume continues a run with its own config; allowed: no --config")
     if known.resume:
+        from ddpg_jax.loop import resume_config
+
         base = resume_config(known.resume)
     else:
         base = Config.from_toml(known.config) if known.config else Config()
@@ -96,6 +96,12 @@ def _train(argv: list[str]) -> int:
                 "allowed: --resume DIR alone (it continues in place)"
             )
         run_dir = args.resume
+    from ddpg_jax.loop import (  # after parsing: jax is slow to import
+        TrainingDiverged,
+        TrainingInterrupted,
+        train,
+    )
+
     try:
         result = train(
             args.cfg, run_dir, overwrite=args.overwrite, resume=args.resume is not None,

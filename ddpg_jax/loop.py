@@ -104,6 +104,21 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool) -> Path:
     return run_dir
 
 
+def _available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux's MemAvailable, else physical)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def check_resources(config: Config, spec: EnvSpec) -> None:
     """Refuses sizes that cannot fit in this machine's memory, naming the field to shrink.
 
@@ -123,9 +138,8 @@ def check_resources(config: Config, spec: EnvSpec) -> None:
         "hidden_sizes": 4 * 8 * (mlp(o, a) + mlp(o + a, 1)),
         "batch_size": 4 * 12 * config.batch_size * (sum(hidden) + o + a),
     }
-    try:
-        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
+    available = _available_memory()
+    if available is None:
         return
     total = sum(parts.values())
     if total > 0.8 * available:
@@ -134,8 +148,8 @@ def check_resources(config: Config, spec: EnvSpec) -> None:
         shown = list(value) if isinstance(value, tuple) else value
         raise ValueError(
             f"{field}={str(shown)[:60]} is invalid: the run would need about {total / 2**30:.1f} "
-            f"GiB of memory (obs_dim {o}, act_dim {a}), this machine has {available / 2**30:.1f} "
-            "GiB; allowed: a smaller buffer_size, hidden_sizes or batch_size"
+            f"GiB of memory (obs_dim {o}, act_dim {a}), {available / 2**30:.1f} GiB are available; "
+            "allowed: a smaller buffer_size, hidden_sizes or batch_size"
         )
 
 
@@ -447,10 +461,6 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     step_fn = jax.jit(ts.step, donate_argnums=0)
     first_action = jax.jit(ts.first_action, donate_argnums=0)
     act = jax.jit(ts.agent.act)
-    params_finite = jax.jit(lambda agent: {
-        name: jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(part)]))
-        for name, part in agent._asdict().items() if jax.tree.leaves(part) and name != "step"
-    })
 
     def policy(o):
         return act(state.agent.actor_params, o)
@@ -474,7 +484,9 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
             name = min(first, key=first.get)
             where, what = first[name], f"{name} is non-finite"
         else:
-            bad = [k for k, ok in jax.device_get(params_finite(state.agent)).items() if not ok]
+            # On the host (zero-copy on CPU): no extra compilation, and cheap at this rate.
+            bad = [name for name, part in state.agent._asdict().items()
+                   if not all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(part))]
             if not bad:
                 return
             where, what = step, f"{bad[0]} hold non-finite values (found at the check)"

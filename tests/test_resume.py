@@ -112,19 +112,11 @@ def reference(tmp_path_factory) -> Path:
     return run_dir
 
 
-@pytest.fixture(scope="module")
-def stopped(tmp_path_factory, reference) -> Path:
-    """A run stopped after 700 steps (mid-episode), with checkpoints at 300, 600, 700."""
-    run_dir = tmp_path_factory.mktemp("stopped") / "run"
-    proc = _run("-m", "ddpg_jax.cli", "train", "--total-steps", "700", "--run-dir", str(run_dir), *FLAGS)
-    assert proc.returncode == 0, proc.stderr
-    return run_dir
-
-
 @pytest.fixture
-def stopped_copy(stopped, tmp_path) -> Path:
+def run_copy(reference, tmp_path) -> Path:
+    """A copy of the finished reference run (checkpoints at 600, 900, 1200)."""
     run_dir = tmp_path / "run"
-    shutil.copytree(stopped, run_dir)
+    shutil.copytree(reference, run_dir)
     return run_dir
 
 
@@ -144,47 +136,55 @@ def _stopped_at(err: str, sig: signal.Signals) -> int:
     return int(line.split(" at step ")[1].split(";")[0])
 
 
-def test_stop_then_resume_is_bitwise_identical(reference, stopped_copy):
-    assert [s for s, _ in list_checkpoints(stopped_copy / "checkpoints")] == [300, 600, 700]
-    train(CONFIG, stopped_copy, resume=True, quiet=True, progress=False)
-    assert_same_run(reference, stopped_copy)
-    # the final evaluation of the 700-step run is not in the resumed run's records
-    assert all(r["step"] != 700 for r in map(json.loads, (stopped_copy / "metrics.jsonl").open())
-               if r["kind"] == "eval")
-    assert [s for s, _ in list_checkpoints(stopped_copy / "checkpoints")] == [700, 900, 1200]
+def _whole(ckpt_dir: Path) -> None:
+    for _, path in list_checkpoints(ckpt_dir):
+        read_header(path)
+        _arrays(path)
 
 
-def test_sigint_at_a_random_step_then_a_double_sigint_then_resume(reference, tmp_path):
-    """SIGINT at a random step: exit 130 with a checkpoint of that step. Resumed, a double
-    SIGINT exits at once, corrupting nothing. Resumed again: the same run, bit for bit."""
+def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, tmp_path):
+    """A clean stop at 700 steps (mid-episode), resumed towards 1 200; SIGINT at a random
+    step: exit 130 with a checkpoint of that step; resumed, a double SIGINT exits at once,
+    corrupting nothing; resumed again: the same files and parameters as the run that
+    never stopped, bit for bit."""
     run_dir = tmp_path / "run"
+    ckpt_dir = run_dir / "checkpoints"
     rng = random.Random()
-    proc = _cli("train", "--total-steps", str(TOTAL), "--run-dir", str(run_dir), *FLAGS)
-    _wait_for_checkpoint(run_dir, K, proc)
-    time.sleep(rng.uniform(0.0, 0.3))
+    proc = _run("-m", "ddpg_jax.cli", "train", "--total-steps", "700", "--run-dir", str(run_dir), *FLAGS)
+    assert proc.returncode == 0, proc.stderr
+    assert [s for s, _ in list_checkpoints(ckpt_dir)] == [300, 600, 700]
+    header = read_header(list_checkpoints(ckpt_dir)[-1][1])
+    assert header["extra"]["loop"]["ep_len"] == 100  # stopped mid-episode
+
+    proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
+    _wait_for_checkpoint(run_dir, 900, proc)
+    time.sleep(rng.uniform(0.0, 0.2))
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
+    assert "from step-0000000700.npz (step 700)" in err
     step = _stopped_at(err, signal.SIGINT)
-    assert K <= step < TOTAL
-    assert list_checkpoints(run_dir / "checkpoints")[-1][0] == step  # saved where it stopped
+    assert 900 <= step < TOTAL
+    assert list_checkpoints(ckpt_dir)[-1][0] == step  # saved where it stopped
 
     proc = _cli("train", "--resume", str(run_dir), "--no-progress")
-    _wait_for_checkpoint(run_dir, (step // K + 1) * K, proc)
+    first = proc.stderr.readline()
+    assert f"from step-{step:010d}.npz (step {step})" in first, first
+    time.sleep(rng.uniform(0.0, 1.0))
     proc.send_signal(signal.SIGINT)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
-    assert f"from step-{step:010d}.npz (step {step})" in err
-    for _, path in list_checkpoints(run_dir / "checkpoints"):  # every checkpoint is whole
-        read_header(path)
-        _arrays(path)
+    _whole(ckpt_dir)
 
     proc = _cli("train", "--resume", str(run_dir), "--no-progress")
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert_same_run(reference, run_dir)
+    # the final evaluation of the 700-step run is not in the resumed run's records
+    evals = [r["step"] for r in map(json.loads, (run_dir / "metrics.jsonl").open()) if r["kind"] == "eval"]
+    assert evals == [0, 500, 1000, 1200]
 
 
 # Kills itself with SIGKILL half-way through writing its second checkpoint's file.
@@ -208,9 +208,10 @@ sys.exit(main(sys.argv[1:]))
 
 
 def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_path):
-    """Killed while writing a checkpoint: the half-written file is no checkpoint and the
-    previous one is whole. Resumed, then SIGTERM (exit 143), resumed, then SIGKILL at a
-    random moment (at most K steps lost), resumed: the same run, bit for bit."""
+    """Killed (SIGKILL) while writing a checkpoint: the half-written file is no checkpoint
+    and the previous one is whole. Resumed, then SIGTERM at a random step (exit 143);
+    resumed, then SIGKILL at a random moment (at most K steps lost); resumed: the same
+    run, bit for bit."""
     run_dir = tmp_path / "run"
     ckpt_dir = run_dir / "checkpoints"
     rng = random.Random()
@@ -239,10 +240,8 @@ def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_pat
     proc.kill()
     proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGKILL
-    last = list_checkpoints(ckpt_dir)[-1][0]
-    assert last >= (step // K + 1) * K
-    for _, path in list_checkpoints(ckpt_dir):
-        _arrays(path)
+    assert list_checkpoints(ckpt_dir)[-1][0] >= (step // K + 1) * K
+    _whole(ckpt_dir)
 
     train(CONFIG, run_dir, resume=True, quiet=True, progress=False)
     assert_same_run(reference, run_dir)
@@ -295,55 +294,56 @@ def _pickle(p: Path):
     (_pickle, "is corrupt or not a ddpg_jax checkpoint"),
     (_version, "has format version 99"),
 ])
-def test_bad_newest_checkpoint_is_refused_with_one_line(stopped_copy, capsys, damage, reason):
-    newest = list_checkpoints(stopped_copy / "checkpoints")[-1][1]
+def test_bad_newest_checkpoint_is_refused_with_one_line(run_copy, capsys, damage, reason):
+    newest = list_checkpoints(run_copy / "checkpoints")[-1][1]
     damage(newest)
-    before = _files(stopped_copy)
-    for argv in (["train", "--resume", str(stopped_copy), "--total-steps", "900", "--no-progress"],
-                 ["evaluate", str(stopped_copy)]):
+    before = _files(run_copy)
+    for argv in (["train", "--resume", str(run_copy), "--total-steps", "1500", "--no-progress"],
+                 ["evaluate", str(run_copy)]):
         assert main(argv) == 2
         line = _error_line(capsys)
         assert str(newest) in line and reason in line, line
-    assert _files(stopped_copy) == before  # nothing half-loaded, nothing touched
+    assert _files(run_copy) == before  # nothing half-loaded, nothing touched
 
 
-def test_resume_with_another_config_names_the_field(stopped_copy, capsys):
-    before = _files(stopped_copy)
-    assert main(["train", "--resume", str(stopped_copy), "--hidden-sizes", "64", "64"]) == 2
+def test_resume_with_another_config_names_the_field(run_copy, capsys):
+    before = _files(run_copy)
+    assert main(["train", "--resume", str(run_copy), "--hidden-sizes", "64", "64"]) == 2
     line = _error_line(capsys)
     assert "was written with another config: hidden_sizes=[32, 32]" in line
     with pytest.raises(CheckpointError, match="another config: gamma"):
-        train(CONFIG.replace(gamma=0.9), stopped_copy, resume=True, quiet=True)
-    assert _files(stopped_copy) == before
+        train(CONFIG.replace(gamma=0.9), run_copy, resume=True, quiet=True)
+    assert _files(run_copy) == before
 
 
-def test_resume_with_truncated_metrics_is_refused(stopped_copy, capsys):
-    _truncate(stopped_copy / "metrics.jsonl")
-    before = _files(stopped_copy)
-    assert main(["train", "--resume", str(stopped_copy), "--total-steps", "900"]) == 2
+def test_resume_with_truncated_metrics_is_refused(run_copy, capsys):
+    _truncate(run_copy / "metrics.jsonl")
+    before = _files(run_copy)
+    assert main(["train", "--resume", str(run_copy), "--total-steps", "1500"]) == 2
     line = _error_line(capsys)
     assert "metrics.jsonl" in line and "is truncated" in line
-    assert _files(stopped_copy) == before
+    assert _files(run_copy) == before
 
 
-def test_run_dir_is_never_overwritten(stopped_copy, tmp_path, capsys):
-    before = _files(stopped_copy)
-    assert main(["train", "--run-dir", str(stopped_copy), "--total-steps", "100", *FLAGS]) == 2
+def test_run_dir_is_never_overwritten(run_copy, tmp_path, capsys):
+    before = _files(run_copy)
+    assert main(["train", "--run-dir", str(run_copy), "--total-steps", "100", *FLAGS]) == 2
     assert "already holds a run" in _error_line(capsys)
-    assert main(["train", "--resume", str(stopped_copy), "--overwrite"]) == 2
+    assert main(["train", "--resume", str(run_copy), "--overwrite"]) == 2
     assert "exclude each other" in _error_line(capsys)
     assert main(["train", "--resume", str(tmp_path / "empty")]) == 2
     assert "holds no checkpoint" in _error_line(capsys)
-    assert _files(stopped_copy) == before
+    assert _files(run_copy) == before
 
 
-def test_checkpoint_holds_the_whole_run(stopped):
-    _, path = list_checkpoints(stopped / "checkpoints")[-1]
+def test_checkpoint_holds_the_whole_run(reference):
+    path = reference / "checkpoints" / "step-0000000900.npz"  # mid-episode
     header = read_header(path)
     extra = header["extra"]
-    assert header["config"] == CONFIG.replace(total_steps=700).to_dict()
-    assert extra["env_steps"] == 700 and extra["loop"]["step"] == 700
-    assert extra["loop"]["ep_len"] == 100  # mid-episode
+    assert header["config"] == CONFIG.to_dict()
+    assert extra["env_steps"] == 900 and extra["loop"]["step"] == 900
+    assert extra["loop"]["ep_len"] == 100 and extra["loop"]["episode"] == 4
+    assert [e["step"] for e in extra["loop"]["evals"]] == [0, 500]
     assert {"np_random", "action_space_rng", "state", "elapsed_steps"} <= set(extra["env"])
     assert extra["env"]["elapsed_steps"] == 100
     assert set(extra["metrics"]) == {"metrics.jsonl", "episodes.csv"}
@@ -351,7 +351,7 @@ def test_checkpoint_holds_the_whole_run(stopped):
     for part in ("agent.actor_params", "agent.critic_target", "agent.actor_opt", "buffer.data",
                  "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']"):
         assert any(part in n for n in names), part
-    config, ts, state = load_run(stopped)
-    assert int(state.env_steps) == 700
+    config, ts, state = load_run(reference, path)
+    assert int(state.env_steps) == 900
     with pytest.raises(CheckpointError):
         load_checkpoint(path, {"x": np.zeros(1)})
