@@ -19,6 +19,7 @@ run recoverable:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -58,7 +59,7 @@ from ddpg_jax.envs import (
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.runlog import RunLog, rewind
-from ddpg_jax.train_step import TrainState, TrainStep, make_train_step
+from ddpg_jax.train_step import HEALTH_FIELDS, TrainState, TrainStep, make_train_step
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
              "checkpoint.npz", "rewards.png", "timing.json")
@@ -319,18 +320,7 @@ def _counters_from(extra: dict[str, Any], path: Path) -> _Counters:
 
 def _load_resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSpec, env) -> _ResumePoint:
     """Reads and checks the newest checkpoint and puts ``env`` where it was; changes no file."""
-    found = list_checkpoints(run_dir / CHECKPOINT_DIR)
-    if not found:
-        raise ValueError(
-            f"run_dir={str(run_dir)!r} holds no checkpoint to resume from "
-            f"({CHECKPOINT_DIR}/step-*.npz); allowed: a run directory written by `ddpg-jax train`"
-        )
-    step, path = found[-1]
-    older = f"; delete it to resume from {found[-2][1].name}" if len(found) > 1 else ""
-    try:
-        header = read_header(path)
-    except CheckpointError as e:
-        raise CheckpointError(f"{e}{older}") from None
+    step, path, header, older = _newest(run_dir)
     _same_run(header["config"], config, path)  # before the arrays: name the field, not a leaf
     try:
         tree, header = load_checkpoint(path, _template(ts, spec))
@@ -363,21 +353,31 @@ def _load_resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSp
     return _ResumePoint(path, state, jnp.asarray(tree["action"]), obs, counters, extra["metrics"])
 
 
-def resume_config(run_dir: str | Path) -> Config:
-    """The config of the newest checkpoint in ``run_dir`` (what ``--resume`` starts from).
-
-    Raises:
-      ValueError: no run there, or a checkpoint that cannot be read.
-    """
-    run_dir = Path(run_dir)
+def _newest(run_dir: Path) -> tuple[int, Path, dict[str, Any], str]:
+    """The newest checkpoint: ``(step, path, header, hint)``; ``hint`` names the older
+    checkpoint to fall back on, for error messages."""
     found = list_checkpoints(run_dir / CHECKPOINT_DIR)
     if not found:
         raise ValueError(
             f"run_dir={str(run_dir)!r} holds no checkpoint to resume from "
             f"({CHECKPOINT_DIR}/step-*.npz); allowed: a run directory written by `ddpg-jax train`"
         )
-    path = found[-1][1]
-    header = read_header(path)
+    step, path = found[-1]
+    hint = f"; delete it to resume from {found[-2][1].name}" if len(found) > 1 else ""
+    try:
+        header = read_header(path)
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}{hint}") from None
+    return step, path, header, hint
+
+
+def resume_config(run_dir: str | Path) -> Config:
+    """The config of the newest checkpoint in ``run_dir`` (what ``--resume`` starts from).
+
+    Raises:
+      ValueError: no run there, or a checkpoint that cannot be read.
+    """
+    _, path, header, _ = _newest(Path(run_dir))
     try:
         return Config.from_dict(header["config"], source="its config")
     except ValueError as e:
@@ -479,7 +479,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     def check_health(step: int) -> None:
         """Raises TrainingDiverged if anything went non-finite (a host sync: call it only
         where the loop syncs anyway)."""
-        first = {k: int(v) for k, v in jax.device_get(state.health)._asdict().items() if int(v)}
+        first = {k: int(v) for k, v in zip(HEALTH_FIELDS, np.asarray(state.health), strict=True) if v}
         if first:
             name = min(first, key=first.get)
             where, what = first[name], f"{name} is non-finite"
@@ -524,7 +524,8 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
 
     low, high = spec.action_low, spec.action_high
     start_step = c.step
-    with RunLog(run_dir) as log, _StopSignals() as signals:
+    with RunLog(run_dir) as log, _StopSignals() as signals, contextlib.ExitStack() as stack:
+        stack.callback(bar.stop)
         if action is None:  # a new run
             obs, _ = env.reset(seed=config.seed)
             env.action_space.seed(config.seed)
@@ -588,7 +589,6 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
             run_eval(config.total_steps)
         if signals.signum:
             raise TrainingInterrupted(signals.signum, c.step, last_saved, run_dir)
-    bar.stop()
 
     final = dict(c.evals[-1])
     final["convergence_step"] = convergence_step(

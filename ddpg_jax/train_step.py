@@ -23,17 +23,8 @@ from ddpg_jax.config import Config
 from ddpg_jax.noise import Noise, make_noise
 from ddpg_jax.replay.ring import RingBuffer, RingState, Transition, make_ring_buffer
 
-
-class Health(NamedTuple):
-    """The env step at which each quantity was first non-finite (int32 [], 0: never).
-
-    Kept on the device and updated inside the step, so watching for divergence costs no
-    host sync; the loop reads it where it syncs anyway (logging, checkpoints)."""
-
-    critic_loss: jax.Array
-    actor_loss: jax.Array
-    q_mean: jax.Array
-    action: jax.Array
+# What the step watches for non-finite values, in the order of ``TrainState.health``.
+HEALTH_FIELDS = ("critic_loss", "actor_loss", "q_mean", "action")
 
 
 class TrainState(NamedTuple):
@@ -44,7 +35,10 @@ class TrainState(NamedTuple):
     noise: jax.Array
     key: jax.Array
     env_steps: jax.Array  # int32 [], transitions added so far
-    health: Health
+    # int32 [len(HEALTH_FIELDS)]: the env step at which each watched quantity was first
+    # non-finite (0: never). Updated inside the step, so watching for divergence costs
+    # no host sync; the loop reads it where it syncs anyway (logging, checkpoints).
+    health: jax.Array
 
 
 class Losses(NamedTuple):
@@ -114,7 +108,7 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
             noise=noise.init(dtype),
             key=run_key,
             env_steps=jnp.zeros((), jnp.int32),
-            health=Health(*(jnp.zeros((), jnp.int32) for _ in Health._fields)),
+            health=jnp.zeros((len(HEALTH_FIELDS),), jnp.int32),
         )
 
     def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
@@ -205,11 +199,10 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
         action, noise_state = explore(
             act_key, agent_state.actor_params, packed[sl_policy], noise_state, env_steps
         )
-        values = (losses.critic_loss, losses.actor_loss, losses.q_mean, action)
-        health = Health(*(
-            jnp.where((first == 0) & ~jnp.all(jnp.isfinite(v)), env_steps, first)
-            for first, v in zip(state.health, values, strict=True)
-        ))
+        # One small vector op, so the watch adds a single fusion to the step.
+        finite = jnp.stack([jnp.isfinite(losses.critic_loss), jnp.isfinite(losses.actor_loss),
+                            jnp.isfinite(losses.q_mean), jnp.all(jnp.isfinite(action))])
+        health = jnp.where((state.health == 0) & ~finite, env_steps, state.health)
         new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps, health)
         return new_state, action, losses
 
