@@ -114,10 +114,11 @@ def _train(argv: list[str]) -> int:
     except TrainingDiverged as e:
         print(f"ddpg-jax train: error: {e}", file=sys.stderr)
         return 1
+    rate = result["steps_per_second"]
     print(
         f"final eval: {result['mean_return']:.1f} ± {result['std_return']:.1f} over "
-        f"{args.cfg.eval_episodes} episodes; {result['steps_per_second']:.0f} env steps/s; "
-        f"wrote {result['run_dir']}"
+        f"{args.cfg.eval_episodes} episodes; "
+        f"{'n/a' if rate is None else format(rate, '.0f')} env steps/s; wrote {result['run_dir']}"
     )
     return 0
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import math
 import os
 import shutil
 import signal
@@ -465,7 +464,11 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     def policy(o):
         return act(state.agent.actor_params, o)
 
+    eval_seconds = 0.0
+
     def run_eval(step: int) -> dict[str, Any]:
+        nonlocal eval_seconds
+        t0 = time.perf_counter()
         result = evaluate(policy, config.env_id, config.eval_episodes, config.eval_seed)
         log.write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
         c.evals.append({"step": step, **result})
@@ -474,6 +477,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
             bar.log(f"step {step:>7d}  eval return {result['mean_return']:8.1f} "
                     f"± {result['std_return']:5.1f}{extra}")
         bar.update(step, ev=result["mean_return"])
+        eval_seconds += time.perf_counter() - t0
         return result
 
     def check_health(step: int) -> None:
@@ -524,6 +528,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
 
     low, high = spec.action_low, spec.action_high
     start_step = c.step
+    first_step_seconds = 0.0
     with RunLog(run_dir) as log, _StopSignals() as signals, contextlib.ExitStack() as stack:
         stack.callback(bar.stop)
         if action is None:  # a new run
@@ -552,6 +557,9 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
                 policy_obs = next_obs
             packed = ts.pack(obs, a, reward, next_obs, terminated, truncated, policy_obs)
             state, action, losses = step_fn(state, packed)
+            if t == start_step + 1:  # the first call compiles; keep it out of the steady-state rate
+                np.asarray(action)
+                first_step_seconds = elapsed()
             obs = policy_obs
             if done:
                 c.episode += 1
@@ -579,7 +587,9 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
                 told = True
                 bar.log("stopping at the end of this episode (this environment's state "
                         "cannot be saved mid-episode); a second signal stops at once")
+        np.asarray(action)
         seconds = elapsed()
+        loop_eval_seconds = eval_seconds
         check_health(c.step)
         if last_saved is None or last_saved != checkpoint_path(ckpt_dir, c.step):
             # Before the final evaluation: a later --resume to more steps drops it, as a
@@ -597,12 +607,16 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     final["best_mean_return"] = max(e["mean_return"] for e in c.evals)
     (run_dir / "eval.json").write_text(json.dumps(final, indent=2) + "\n")
     plot_runs([run_dir], run_dir / "rewards.png")
+    steady = seconds - loop_eval_seconds - first_step_seconds
     steps = c.step - start_step
     timing = {
-        "train_seconds": c.train_seconds + seconds,
-        "steps_per_second": steps / seconds if seconds > 0 and steps else math.nan,
-        "note": "wall-clock time of the training loop, evaluations included; "
-                "steps_per_second covers the last (resumed) part only",
+        "loop_seconds": seconds,
+        "eval_seconds_in_loop": loop_eval_seconds,
+        "first_step_seconds": first_step_seconds,
+        "steps_per_second": (steps - 1) / steady if steps > 1 and steady > 0 else None,
+        "loop_seconds_all_parts": c.train_seconds + seconds,
+        "note": "steps_per_second: env steps/s of the loop after the first (compiling) step, "
+                "evaluations excluded; of the last part only when the run was resumed",
     }
     (run_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return {**final, "steps_per_second": timing["steps_per_second"], "run_dir": str(run_dir)}
