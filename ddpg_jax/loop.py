@@ -505,9 +505,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     reset_rng: dict[str, Any] | None = None  # np_random before the last reset (see env_snapshot)
 
     def save(at_episode_start: bool) -> Path:
-        log.flush()
-        for f in (log._jsonl.file, log._csv.file):  # the checkpoint vouches for these bytes
-            os.fsync(f.fileno())
+        log.sync()  # the checkpoint vouches for these bytes
         extra = {
             "env_steps": c.step,
             "episodes": c.episode,

@@ -16,6 +16,7 @@ import hashlib
 import io
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,12 @@ class RunLog:
     def flush(self) -> None:
         self._jsonl.file.flush()
         self._csv.file.flush()
+
+    def sync(self) -> None:
+        """Flushes and forces the files to disk (before a checkpoint vouches for them)."""
+        self.flush()
+        for f in (self._jsonl.file, self._csv.file):
+            os.fsync(f.fileno())
 
     def close(self) -> None:
         self._jsonl.file.close()
