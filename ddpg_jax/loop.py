@@ -455,8 +455,6 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     if progress is None:
         progress = sys.stderr.isatty() and not quiet
     bar = _Progress(config.total_steps, progress, c.step)
-    if resume and not quiet:
-        bar.log(f"resuming {run_dir} from {last_saved.name} (step {c.step})")
     step_fn = jax.jit(ts.step, donate_argnums=0)
     first_action = jax.jit(ts.first_action, donate_argnums=0)
     act = jax.jit(ts.agent.act)
@@ -529,6 +527,8 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     first_step_seconds = 0.0
     with RunLog(run_dir) as log, _StopSignals() as signals, contextlib.ExitStack() as stack:
         stack.callback(bar.stop)
+        if resume and not quiet:  # (once the signal handlers are in place)
+            bar.log(f"resuming {run_dir} from {last_saved.name} (step {c.step})")
         if action is None:  # a new run
             obs, _ = env.reset(seed=config.seed)
             env.action_space.seed(config.seed)

@@ -158,7 +158,7 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
 
     proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
     _wait_for_checkpoint(run_dir, 900, proc)
-    time.sleep(rng.uniform(0.0, 0.2))
+    time.sleep(rng.uniform(0.0, 0.05))  # short: the run must not reach its end first
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
@@ -168,9 +168,8 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
     assert list_checkpoints(ckpt_dir)[-1][0] == step  # saved where it stopped
 
     proc = _cli("train", "--resume", str(run_dir), "--no-progress")
-    first = proc.stderr.readline()
+    first = proc.stderr.readline()  # printed once the signal handlers are in place
     assert f"from step-{step:010d}.npz (step {step})" in first, first
-    time.sleep(rng.uniform(0.0, 1.0))
     proc.send_signal(signal.SIGINT)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
@@ -226,17 +225,18 @@ def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_pat
     proc = _cli("train", "--resume", str(run_dir), "--no-progress")
     _wait_for_checkpoint(run_dir, 2 * K, proc)
     assert not list(ckpt_dir.glob("*.tmp"))  # the resume cleaned up
-    time.sleep(rng.uniform(0.0, 0.2))
+    time.sleep(rng.uniform(0.0, 0.05))
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
     assert f"(step {K})" in err
     step = _stopped_at(err, signal.SIGTERM)
     assert list_checkpoints(ckpt_dir)[-1][0] == step
+    assert step < 3 * K, "too late for the SIGKILL stage"
 
     proc = _cli("train", "--resume", str(run_dir), "--no-progress")
     _wait_for_checkpoint(run_dir, (step // K + 1) * K, proc)
-    time.sleep(rng.uniform(0.0, 0.2))
+    time.sleep(rng.uniform(0.0, 0.05))
     proc.kill()
     proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGKILL
