@@ -31,6 +31,9 @@ from ddpg_jax.replay.buffer import make_buffer
 from ddpg_jax.replay.ring import Transition
 from ddpg_jax.replay.uniform import Buffer
 
+# What the step watches for non-finite values, in the order of ``TrainState.health``.
+HEALTH_FIELDS = ("critic_loss", "actor_loss", "q_mean", "action")
+
 
 class TrainState(NamedTuple):
     """The whole state of a training run that lives on the device."""
@@ -40,6 +43,10 @@ class TrainState(NamedTuple):
     noise: jax.Array
     key: jax.Array
     env_steps: jax.Array  # int32 [], transitions added so far
+    # int32 [len(HEALTH_FIELDS)]: the env step at which each watched quantity was first
+    # non-finite (0: never). Updated inside the step, so watching for divergence costs
+    # no host sync; the loop reads it where it syncs anyway (logging, checkpoints).
+    health: jax.Array
 
 
 class Losses(NamedTuple):
@@ -110,6 +117,7 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
             noise=noise.init(dtype),
             key=run_key,
             env_steps=jnp.zeros((), jnp.int32),
+            health=jnp.zeros((len(HEALTH_FIELDS),), jnp.int32),
         )
 
     def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
@@ -208,7 +216,11 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
         action, noise_state = explore(
             act_key, agent_state.actor_params, packed[sl_policy], noise_state, env_steps
         )
-        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps)
+        # One small vector op, so the watch adds a single fusion to the step.
+        finite = jnp.stack([jnp.isfinite(losses.critic_loss), jnp.isfinite(losses.actor_loss),
+                            jnp.isfinite(losses.q_mean), jnp.all(jnp.isfinite(action))])
+        health = jnp.where((state.health == 0) & ~finite, env_steps, state.health)
+        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps, health)
         return new_state, action, losses
 
     return TrainStep(init, first_action, step, pack, agent, buffer, noise)

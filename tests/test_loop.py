@@ -73,7 +73,7 @@ def test_run_directory_contents(tmp_path):
     cfg = Config(total_steps=600, **TINY)
     result = train(cfg, tmp_path / "run", quiet=True)
     run = tmp_path / "run"
-    for name in ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoint.npz",
+    for name in ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
                  "rewards.png", "timing.json"):
         assert (run / name).exists(), name
     assert Config.from_dict(json.loads((run / "config.json").read_text())) == cfg
