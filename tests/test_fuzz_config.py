@@ -219,6 +219,12 @@ edge = st.fixed_dictionaries({
     "checkpoint_every": st.sampled_from([0, 1, 7]),
     "keep_checkpoints": st.sampled_from([1, 5]),
     "bootstrap_on_truncation": st.booleans(),
+    "buffer": st.sampled_from(["uniform", "prioritized"]),
+    "n_step": st.sampled_from([1, 16]),
+    "per_alpha": st.sampled_from([0.0, 10.0]),
+    "per_beta0": st.sampled_from([0.0, 1.0]),
+    "per_beta_steps": st.sampled_from([1, 2**31 - 1]),
+    "per_eps": st.sampled_from([1e-30, 1e6]),
 })
 
 

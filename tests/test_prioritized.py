@@ -239,3 +239,11 @@ def test_buffer_factory_rejects_bad_arguments():
         make_prioritized_buffer(10, beta0=2.0)
     with pytest.raises(ValueError, match="n_step=11 is larger than the capacity 10"):
         make_prioritized_buffer(10, n_step=11)
+
+
+def test_huge_priorities_keep_the_total_finite():
+    """1e6^10 overflows float32; capped leaves keep sampling defined."""
+    buf, state, draws, sample = filled(50, 10.0, 50, np.full(50, 1e6, np.float32))
+    assert np.isfinite(float(make_sum_tree(50).total(state.tree)))
+    out = sample(jax.random.PRNGKey(0), state, 32, 0)
+    assert np.isfinite(np.asarray(out.weights)).all()

@@ -95,9 +95,14 @@ def make_prioritized_buffer(
     tree_fns = make_sum_tree(capacity, fanout)
     beta = beta_schedule(beta0, beta_steps)
 
+    # p^α overflows float32 for large priorities and α (1e6^10); capped leaves keep the
+    # total finite, so sampling stays defined (such items become equally likely).
+    leaf_cap = float(jnp.finfo(jnp.float32).max) / (2 * capacity)
+
     def leaf_values(priorities: jax.Array) -> jax.Array:
         p = jnp.asarray(priorities, jnp.float32)
-        return jnp.where(p > 0, jnp.power(jnp.where(p > 0, p, 1.0), alpha), 0.0)
+        powered = jnp.minimum(jnp.power(jnp.where(p > 0, p, 1.0), alpha), leaf_cap)
+        return jnp.where(p > 0, powered, 0.0)
 
     def init(example) -> PrioritizedState:
         return PrioritizedState(ring.init(example), tree_fns.init(), jnp.ones((), jnp.float32))
