@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from ddpg_jax.checkpoint import load_checkpoint, save_checkpoint
 from ddpg_jax.config import Config
 from ddpg_jax.replay import nstep
 from ddpg_jax.replay.prioritized import beta_schedule, make_prioritized_buffer
@@ -179,7 +180,7 @@ def test_set_priorities_duplicates_last_wins_and_negative_indices_skip():
     assert float(state.max_priority) == 4.0  # the skipped 99 does not count
 
 
-def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile():
+def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile(tmp_path):
     """A short fused run: priorities move off their initial value, the invariant
     'ready slots > 0, others 0' holds, and nothing recompiles after the first step."""
 
@@ -210,6 +211,18 @@ def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile():
     assert len(np.unique(leaves[others])) > 10  # updated from TD errors
     assert float(state.buffer.max_priority) >= 1.0
     assert np.isfinite(float(losses.critic_loss))
+
+    # The sum tree, max priority and episode-end flags are checkpointed with the rest:
+    # a reloaded state continues exactly as the original does.
+    path = save_checkpoint(tmp_path / "ckpt.npz", state, cfg.to_dict())
+    loaded, _ = load_checkpoint(path, jax.eval_shape(ts.init, jax.random.PRNGKey(0)))
+    packed = ts.pack(obs, [0.3], -0.5, obs + 1, False, False, obs + 1)
+    for _ in range(3):
+        state, a1, _ = step(state, packed)
+        loaded, a2, _ = step(loaded, packed)
+        np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
+    for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(loaded), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 @pytest.mark.parametrize("field, value, allowed", [
@@ -247,3 +260,4 @@ def test_huge_priorities_keep_the_total_finite():
     assert np.isfinite(float(make_sum_tree(50).total(state.tree)))
     out = sample(jax.random.PRNGKey(0), state, 32, 0)
     assert np.isfinite(np.asarray(out.weights)).all()
+
