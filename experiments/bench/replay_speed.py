@@ -16,7 +16,10 @@ random priorities), so the sum tree and the data are as large as they get.
 2. Replay operations alone at capacities 10k / 100k / 1M, batch 128, µs per call:
    ``sample`` (uniform and prioritized), and prioritized ``add + sample +
    set_priorities`` (one jitted call, donated state). Also per operation inside one
-   jitted ``lax.scan`` of many iterations, which leaves out the per-call dispatch.
+   jitted ``lax.scan`` of many iterations (donated), which leaves out the per-call
+   dispatch: the cost an on-device loop would pay.
+3. Sum-tree fanout 2 / 4 / 8 / 16: a find and an update of 128 leaves per iteration
+   inside a ``lax.scan``, at the same capacities.
 """
 
 from __future__ import annotations
@@ -198,6 +201,33 @@ def replay_variants(capacity: int, calls: int, rng):
     }
 
 
+def fanout_variants(capacity: int, rng, iters: int = 200):
+    """Sum-tree fanouts: µs per (find B targets + update B leaves) inside a lax.scan."""
+    variants = {}
+    for fanout in (2, 4, 8, 16):
+        tree_fns = make_sum_tree(capacity, fanout)
+        p = jnp.asarray(rng.uniform(0.01, 2.0, capacity).astype(np.float32))
+        tree = jax.jit(tree_fns.update)(tree_fns.init(), jnp.arange(capacity), p)
+
+        def body(tree, k, tree_fns=tree_fns):
+            u_key, p_key = jax.random.split(k)
+            targets = jax.random.uniform(u_key, (BATCH,)) * tree_fns.total(tree)
+            idx = tree_fns.find(tree, targets)
+            return tree_fns.update(tree, idx, jax.random.uniform(p_key, (BATCH,)) + 0.01), None
+
+        loop = jax.jit(lambda tree, key, body=body: jax.lax.scan(
+            body, tree, jax.random.split(key, iters))[0], donate_argnums=0)
+        holder = {"tree": loop(tree, jax.random.PRNGKey(0))}
+
+        def run(holder=holder, loop=loop):
+            t0 = time.perf_counter()
+            holder["tree"] = jax.block_until_ready(loop(holder["tree"], jax.random.PRNGKey(1)))
+            return (time.perf_counter() - t0) / iters * 1e6
+
+        variants[f"fanout {fanout}"] = run
+    return variants
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
@@ -212,8 +242,10 @@ def main():
 
     fused = fused_variants(rng)
     replay = {c: replay_variants(c, args.calls, rng) for c in args.capacities}
+    fanouts = {c: fanout_variants(c, rng) for c in args.capacities}
     fused_times = {k: [] for k in fused}
     replay_times = {c: {k: [] for k in v} for c, v in replay.items()}
+    fanout_times = {c: {k: [] for k in v} for c, v in fanouts.items()}
     for r in range(args.rounds):
         # Short interleaved chunks, so that every variant sees the same machine load.
         for _ in range(args.fused_chunks):
@@ -222,6 +254,9 @@ def main():
         for c, variants in replay.items():
             for k, run in variants.items():
                 replay_times[c][k].append(run())
+        for c, variants in fanouts.items():
+            for k, run in variants.items():
+                fanout_times[c][k].append(run())
         print(f"round {r + 1}/{args.rounds} done", flush=True)
 
     med = {k: float(np.median(v)) for k, v in fused_times.items()}
@@ -246,6 +281,12 @@ def main():
     for k in names:
         print(f"{k:<38}" + "".join(f"{rmed[c][k]:>12.1f}" for c in args.capacities))
 
+    print("\nSum tree fanout: find + update of 128 leaves inside lax.scan (median µs)")
+    fmed = {c: {k: float(np.median(v)) for k, v in d.items()} for c, d in fanout_times.items()}
+    print(f"{'fanout':<38}" + "".join(f"{c:>12,d}" for c in args.capacities))
+    for k in next(iter(fmed.values())):
+        print(f"{k:<38}" + "".join(f"{fmed[c][k]:>12.1f}" for c in args.capacities))
+
     out = {
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpus": os.cpu_count(), "jax": jax.__version__,
@@ -254,6 +295,8 @@ def main():
         "fused_step_us": {"median": med, "all": fused_times},
         "fused_step_ratios": ratios,
         "replay_us": {str(c): {"median": rmed[c], "all": replay_times[c]} for c in args.capacities},
+        "sum_tree_fanout_us": {str(c): {"median": fmed[c], "all": fanout_times[c]}
+                               for c in args.capacities},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
