@@ -114,7 +114,7 @@ def plot(results: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].set(title="median and interquartile band across seeds", ylim=(-1700, 0))
     last = max(max(r["eval_steps"]) for runs in results.values() for r in runs.values())
-    axes[1].set(title="zoom: after 5 000 steps", xlim=(5_000, max(last, 5_001)), ylim=(-400, -80))
+    axes[1].set(title="zoom: after 5 000 steps", xlim=(5_000, max(last, 5_001)), ylim=(-170, -95))
     axes[0].legend(loc="lower right", fontsize=9)
     fig.suptitle("DDPG on Pendulum-v1: uniform vs prioritized replay, 1-step vs 3-step returns")
     fig.tight_layout()
