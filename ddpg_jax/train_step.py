@@ -42,9 +42,23 @@ class Losses(NamedTuple):
     q_mean: jax.Array
 
 
+class Draws(NamedTuple):
+    """The random numbers one step used; returned only by a step built with
+    ``record_draws=True`` (the torch reference replays them in the training-run parity).
+
+    ``indices: [B]`` int32, the sampled buffer slots (-1 where no update ran);
+    ``normal: [act_dim]``, the standard normal behind the exploration noise;
+    ``uniform: [act_dim]``, the warm-up action in [-1, 1)."""
+
+    indices: jax.Array
+    normal: jax.Array
+    uniform: jax.Array
+
+
 class TrainStep(NamedTuple):
     """``init(key) -> TrainState``; ``first_action(state, obs) -> (state, action)``;
     ``step(state, packed) -> (state, action, Losses)``; ``pack(...)`` builds ``packed``.
+    With ``record_draws=True``, ``first_action`` and ``step`` also return the step's ``Draws``.
 
     None of them is jitted: the caller jits (``donate_argnums=0``)."""
 
@@ -57,7 +71,9 @@ class TrainStep(NamedTuple):
     noise: Noise
 
 
-def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> TrainStep:
+def make_train_step(
+    config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32, *, record_draws: bool = False
+) -> TrainStep:
     """Builds the fused DDPG train step for one environment's sizes.
 
     Args:
@@ -65,6 +81,8 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
       obs_dim: size of a flat observation.
       act_dim: size of a flat action.
       dtype: float dtype of parameters, buffer and noise.
+      record_draws: also return each step's ``Draws`` (for the torch parity run; the
+        default step traces none of it).
     """
     agent = make_agent(config, obs_dim, act_dim, dtype)
     buffer = make_ring_buffer(config.buffer_size)
@@ -122,16 +140,23 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
         policy = jnp.clip(agent.act(actor_params, obs) + eps, -1.0, 1.0)
         uniform = jax.random.uniform(random_key, policy.shape, policy.dtype, -1.0, 1.0)
         action = jnp.where(env_steps < warmup_steps, uniform, policy)
-        return action, noise_state
+        if record_draws:
+            # noise.sample's standard normal, drawn again from the same key.
+            normal = jax.random.normal(noise_key, eps.shape, eps.dtype)
+            return action, noise_state, (normal, uniform)
+        return action, noise_state, None
 
     def first_action(state: TrainState, obs: jax.Array):
         """The action for the first observation of the run (nothing to add or learn yet)."""
         key, act_key = jax.random.split(state.key)
         noise_state = noise.reset(state.noise)
-        action, noise_state = explore(
+        action, noise_state, drawn = explore(
             act_key, state.agent.actor_params, jnp.asarray(obs, dtype), noise_state, state.env_steps
         )
-        return state._replace(noise=noise_state, key=key), action
+        state = state._replace(noise=noise_state, key=key)
+        if record_draws:
+            return state, action, Draws(jnp.full((batch_size,), -1, jnp.int32), *drawn)
+        return state, action
 
     def learn(key, agent_state: AgentState, buffer_state: RingState):
         sample = buffer.sample(key, buffer_state, batch_size)
@@ -188,10 +213,18 @@ def make_train_step(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float3
 
         episode_start = jnp.maximum(terminated, truncated) > 0
         noise_state = jnp.where(episode_start, noise.reset(state.noise), state.noise)
-        action, noise_state = explore(
+        action, noise_state, drawn = explore(
             act_key, agent_state.actor_params, packed[sl_policy], noise_state, env_steps
         )
         new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps)
+        if record_draws:
+            # The same call as in learn (same key, same state), so the same indices.
+            indices = jnp.where(
+                buffer_state.size >= learning_starts,
+                buffer.sample(learn_key, buffer_state, batch_size).indices,
+                -1,
+            )
+            return new_state, action, losses, Draws(indices, *drawn)
         return new_state, action, losses
 
     return TrainStep(init, first_action, step, pack, agent, buffer, noise)
