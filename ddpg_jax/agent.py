@@ -20,6 +20,7 @@ import optax
 
 from ddpg_jax.config import Config
 from ddpg_jax.networks import Networks, make_networks
+from ddpg_jax.optim import adam
 
 
 class AgentState(NamedTuple):
@@ -75,8 +76,9 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
       dtype: parameter dtype (float64 needs ``jax_enable_x64``, for parity checks).
     """
     nets = make_networks(obs_dim, act_dim, config.hidden_sizes)
-    actor_optim = optax.adam(config.actor_lr)
-    critic_optim = optax.adam(config.critic_lr)
+    # optax.adam, with bias corrections that stay accurate in float32 (see optim.py).
+    actor_optim = adam(config.actor_lr)
+    critic_optim = adam(config.critic_lr)
     tau = config.tau
 
     def init(key: jax.Array) -> AgentState:
