@@ -1,0 +1,142 @@
+"""Weights and Adam states between the torch reference and the JAX agent, both ways.
+
+Layer ``fcK`` of a flax MLP holds ``kernel: [fan_in, fan_out]`` and ``bias: [fan_out]``;
+the torch module with the same layer holds ``fcK.weight = kernel.T`` and ``fcK.bias``.
+An optax Adam state ``(ScaleByAdamState(count, mu, nu), EmptyState())`` corresponds to
+torch's per-parameter ``step``, ``exp_avg`` (= ``mu``) and ``exp_avg_sq`` (= ``nu``).
+With both converters, either implementation can start from the other's exact state.
+
+This module knows the JAX agent's state layout (``ddpg_jax.agent.AgentState``); the rest
+of ``torch_ref`` knows only the config.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import torch
+from torch import nn
+
+from ddpg_jax.agent import AgentState
+from ddpg_jax.torch_ref.ddpg import DDPG
+
+Params = dict[str, dict[str, Any]]  # {"fc1": {"kernel", "bias"}, ...}
+
+
+def _layer_names(params: Params) -> list[str]:
+    return sorted(params, key=lambda name: int(name.removeprefix("fc")))
+
+
+def _to_torch(x: Any, dtype: torch.dtype | None) -> torch.Tensor:
+    t = torch.from_numpy(np.array(x))  # a copy: torch must not alias JAX's buffer
+    return t if dtype is None else t.to(dtype)
+
+
+def _to_jax(t: torch.Tensor) -> jax.Array:
+    x = t.detach().cpu().numpy()
+    if x.dtype == np.float64 and not jax.config.jax_enable_x64:
+        raise ValueError(
+            "torch tensors are float64 but jax_enable_x64 is off; allowed: float32 tensors, "
+            "or run inside `with jax.enable_x64(True):`"
+        )
+    return jnp.asarray(x)
+
+
+def params_to_state_dict(params: Params, dtype: torch.dtype | None = None) -> OrderedDict:
+    """Flax params ``{"fcK": {"kernel", "bias"}}`` -> a torch state dict ``fcK.weight/bias``."""
+    state_dict = OrderedDict()
+    for name in _layer_names(params):
+        state_dict[f"{name}.weight"] = _to_torch(np.asarray(params[name]["kernel"]).T, dtype)
+        state_dict[f"{name}.bias"] = _to_torch(params[name]["bias"], dtype)
+    return state_dict
+
+
+def state_dict_to_params(state_dict: dict[str, torch.Tensor]) -> Params:
+    """A torch state dict ``fcK.weight/bias`` -> flax params (JAX arrays)."""
+    params: Params = {}
+    for key, value in state_dict.items():
+        name, kind = key.split(".")
+        layer = params.setdefault(name, {})
+        if kind == "weight":
+            layer["kernel"] = _to_jax(value.T)
+        else:
+            layer["bias"] = _to_jax(value)
+    return {name: params[name] for name in _layer_names(params)}
+
+
+def _adam_state(opt_state: Any) -> optax.ScaleByAdamState:
+    for part in opt_state if isinstance(opt_state, tuple) else (opt_state,):
+        if isinstance(part, optax.ScaleByAdamState):
+            return part
+    raise ValueError(f"no optax Adam state in {type(opt_state).__name__}; allowed: optax.adam's")
+
+
+def load_adam_state(optimizer: torch.optim.Adam, module: nn.Module, opt_state: Any) -> None:
+    """Writes an optax Adam state into ``optimizer`` (built over ``module.parameters()``)."""
+    adam = _adam_state(opt_state)
+    mu = params_to_state_dict(adam.mu)
+    nu = params_to_state_dict(adam.nu)
+    names = [name for name, _ in module.named_parameters()]
+    state = {
+        i: {
+            # torch keeps the step as a float tensor of its default dtype.
+            "step": torch.tensor(float(adam.count)),
+            "exp_avg": mu[name],
+            "exp_avg_sq": nu[name],
+        }
+        for i, name in enumerate(names)
+    }
+    # load_state_dict casts the moments to each parameter's dtype.
+    optimizer.load_state_dict({"state": state, "param_groups": optimizer.state_dict()["param_groups"]})
+
+
+def adam_state_from_torch(optimizer: torch.optim.Adam, module: nn.Module) -> tuple:
+    """``optimizer``'s state as optax.adam's ``(ScaleByAdamState, EmptyState)``.
+
+    Before the first step torch holds no state: that is count 0 and zero moments.
+    """
+    mu, nu, steps = OrderedDict(), OrderedDict(), set()
+    for name, param in module.named_parameters():
+        state = optimizer.state.get(param, {})
+        mu[name] = state.get("exp_avg", torch.zeros_like(param))
+        nu[name] = state.get("exp_avg_sq", torch.zeros_like(param))
+        steps.add(int(state["step"]) if "step" in state else 0)
+    if len(steps) != 1:
+        raise ValueError(f"parameters of one optimizer are at different steps {sorted(steps)}")
+    count = jnp.asarray(steps.pop(), jnp.int32)
+    adam = optax.ScaleByAdamState(count, state_dict_to_params(mu), state_dict_to_params(nu))
+    return (adam, optax.EmptyState())
+
+
+def load_agent_state(agent: DDPG, state: AgentState) -> None:
+    """Makes the torch ``agent`` an exact copy of the JAX ``state`` (networks, targets,
+    Adam states, update count), cast to the agent's dtype."""
+    for module, params in (
+        (agent.actor, state.actor_params),
+        (agent.critic, state.critic_params),
+        (agent.actor_target, state.actor_target),
+        (agent.critic_target, state.critic_target),
+    ):
+        module.load_state_dict(params_to_state_dict(params, agent.dtype))
+    load_adam_state(agent.actor_optimizer, agent.actor, state.actor_opt)
+    load_adam_state(agent.critic_optimizer, agent.critic, state.critic_opt)
+    agent.updates = int(state.step)
+
+
+def agent_state_from_torch(agent: DDPG) -> AgentState:
+    """The torch ``agent``'s networks, targets, Adam states and update count as a JAX
+    ``AgentState`` (float64 needs ``jax_enable_x64``)."""
+    return AgentState(
+        actor_params=state_dict_to_params(agent.actor.state_dict()),
+        critic_params=state_dict_to_params(agent.critic.state_dict()),
+        actor_target=state_dict_to_params(agent.actor_target.state_dict()),
+        critic_target=state_dict_to_params(agent.critic_target.state_dict()),
+        actor_opt=adam_state_from_torch(agent.actor_optimizer, agent.actor),
+        critic_opt=adam_state_from_torch(agent.critic_optimizer, agent.critic),
+        step=jnp.asarray(agent.updates, jnp.int32),
+    )

@@ -1,0 +1,144 @@
+"""The tutorial's training loop, with the same semantics as the JAX host loop.
+
+One environment step at a time: pick ``clip(μ(s) + noise, -1, 1)`` (or a uniform
+action during ``warmup_steps``), scale it to the environment's ``action_space``, step,
+store the unscaled action, and update once the buffer holds ``learning_starts``
+transitions. ``done`` is ``terminated``, or the tutorial's ``terminated or truncated``
+when ``bootstrap_on_truncation`` is off. The noise is reset at every episode start, and
+only the first ``env.reset`` is seeded.
+
+Every random number comes from a ``Draws`` source: by default a ``torch.Generator``
+seeded from ``config.seed``; in the training-run parity, the draws the JAX step used.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from ddpg_jax.config import Config
+from ddpg_jax.torch_ref.ddpg import DDPG
+
+
+class Draws(Protocol):
+    """Where a run takes its random numbers from, step by step."""
+
+    def exploration(self, step: int, action_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(normal, uniform)``, each ``[action_dim]``, for the action picked after ``step``
+        environment steps: N(0, 1) for the noise, U[-1, 1) for a warm-up action."""
+        ...
+
+    def indices(self, step: int, size: int, batch_size: int) -> torch.Tensor:
+        """``[batch_size]`` buffer slots, uniform in ``[0, size)``, for the update at ``step``."""
+        ...
+
+
+class TorchDraws:
+    """The reference's own draws: one ``torch.Generator`` seeded from the run's seed."""
+
+    def __init__(self, seed: int, dtype: torch.dtype = torch.float32):
+        # A stream apart from the one that initialised the weights (torch.manual_seed(seed)).
+        derived = int(np.random.SeedSequence([seed, 1]).generate_state(1)[0])
+        self.generator = torch.Generator().manual_seed(derived)
+        self.dtype = dtype
+
+    def exploration(self, step: int, action_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+        normal = torch.randn(action_dim, generator=self.generator, dtype=self.dtype)
+        uniform = torch.rand(action_dim, generator=self.generator, dtype=self.dtype) * 2 - 1
+        return normal, uniform
+
+    def indices(self, step: int, size: int, batch_size: int) -> torch.Tensor:
+        return torch.randint(0, size, (batch_size,), generator=self.generator)
+
+
+class TrainResult(NamedTuple):
+    """``episode_returns`` of the finished episodes, in order; ``steps_per_second`` of the
+    loop; the trained ``agent``; the last update's ``losses`` (None if none ran)."""
+
+    episode_returns: list[float]
+    steps_per_second: float
+    agent: DDPG
+    losses: dict[str, torch.Tensor] | None
+
+
+def scale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Maps ``a ∈ [-1, 1]^A`` to ``low + (a + 1)/2 · (high - low)`` (float32 for the env)."""
+    return (low + (np.asarray(action, np.float64) + 1.0) * 0.5 * (high - low)).astype(np.float32)
+
+
+def train(
+    config: Config,
+    *,
+    steps: int | None = None,
+    dtype: torch.dtype = torch.float32,
+    agent: DDPG | None = None,
+    draws: Draws | None = None,
+    threads: int | None = None,
+) -> TrainResult:
+    """Trains the reference DDPG on ``config.env_id`` (no evaluations, no files).
+
+    Args:
+      config: the run's config.
+      steps: environment steps (default ``config.total_steps``).
+      dtype: ``torch.float32`` or ``torch.float64``.
+      agent: start from this agent (default: a fresh ``DDPG(config, ...)``).
+      draws: the source of random numbers (default: ``TorchDraws(config.seed)``).
+      threads: torch's intra-op threads during the run (default: leave as is).
+
+    Returns:
+      A ``TrainResult``.
+    """
+    steps = config.total_steps if steps is None else steps
+    env = gym.make(config.env_id)
+    state_dim = int(env.observation_space.shape[0])
+    action_dim = int(env.action_space.shape[0])
+    low = np.asarray(env.action_space.low, np.float64)
+    high = np.asarray(env.action_space.high, np.float64)
+    agent = DDPG(config, state_dim, action_dim, dtype) if agent is None else agent
+    draws = TorchDraws(config.seed, agent.dtype) if draws is None else draws
+    buffer = agent.replay_buffer
+
+    def choose_action(state: np.ndarray, step: int) -> torch.Tensor:
+        normal, uniform = draws.exploration(step, action_dim)
+        noise = agent.noise.sample(normal)  # the process advances in warm-up too
+        if step < config.warmup_steps:
+            return uniform
+        return torch.clamp(agent.act(state) + noise, -1.0, 1.0)
+
+    previous_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        episode_returns, episode_return, losses = [], 0.0, None
+        start = time.perf_counter()
+        state, _ = env.reset(seed=config.seed)
+        env.action_space.seed(config.seed)
+        agent.noise.reset()
+        action = choose_action(state, 0)
+        for t in range(1, steps + 1):
+            a = action.numpy()
+            next_state, reward, terminated, truncated, _ = env.step(scale_action(a, low, high))
+            episode_return += float(reward)
+            # A time limit is not the end of the task: by default, bootstrap through it.
+            done = terminated or (truncated and not config.bootstrap_on_truncation)
+            buffer.push(state, a, reward, next_state, done)
+            if len(buffer) >= config.learning_starts:
+                indices = draws.indices(t, len(buffer), config.batch_size)
+                losses = agent.update(buffer.sample(indices))
+            if terminated or truncated:
+                episode_returns.append(episode_return)
+                episode_return = 0.0
+                state, _ = env.reset()
+                agent.noise.reset()
+            else:
+                state = next_state
+            action = choose_action(state, t)
+        seconds = time.perf_counter() - start
+    finally:
+        torch.set_num_threads(previous_threads)
+        env.close()
+    return TrainResult(episode_returns, steps / seconds, agent, losses)
