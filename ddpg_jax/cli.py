@@ -22,6 +22,7 @@ COMMANDS = {
     "train": "train DDPG and write a run directory",
     "evaluate": "evaluate a run's checkpoint deterministically (optionally render a video)",
     "plot": "plot the learning curves of one or more runs",
+    "parity": "compare the JAX agent with the PyTorch reference, number for number",
 }
 
 
@@ -117,6 +118,28 @@ def _plot(argv: list[str]) -> int:
     return 0
 
 
+def _parity(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="ddpg-jax parity", description=COMMANDS["parity"] + " (needs torch). Exit status 1 "
+        "when a tolerance is broken.")
+    parser.add_argument("--steps", type=int, default=100, help="updates to run; the table shows the differences after 0, 1 and N (default 100)")
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="precision of both implementations")
+    parser.add_argument("--run", type=int, default=0, metavar="ENV_STEPS", help="also compare a training run of this many environment steps, episode by episode (default 0: no run)")
+    parser.add_argument("--config", type=Path, default=None, help="TOML file of config fields (default: the default config)")
+    parser.add_argument("--json", action="store_true", help="print the differences as JSON")
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        raise ValueError(f"steps={args.steps!r} is invalid; allowed: an integer >= 1")
+    if args.run < 0:
+        raise ValueError(f"run={args.run!r} is invalid; allowed: an integer >= 0")
+    from ddpg_jax.parity import format_report, run_parity
+
+    config = Config.from_toml(args.config) if args.config else Config()
+    report = run_parity(config, steps=args.steps, dtype=args.dtype, run_steps=args.run)
+    print(json.dumps(report.to_dict(), indent=2) if args.json else format_report(report))
+    return 0 if report.ok else 1
+
+
 def _usage() -> str:
     lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)", "", "commands:"]
     lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
@@ -129,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         print(_usage())
         return 0 if argv else 2
     command, rest = argv[0], argv[1:]
-    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot}
+    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity}
     if command not in handlers:
         print(f"ddpg-jax: unknown command {command!r}; allowed: {', '.join(handlers)}", file=sys.stderr)
         return 2
