@@ -205,14 +205,12 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
         update = jax.jit(agent.update)
 
         @jax.jit
-        def outputs(state: AgentState, obs, action):
-            return nets.actor(state.actor_params, obs), nets.critic(state.critic_params, obs, action)
-
-        @jax.jit
-        def td_target(state: AgentState, batch: Batch):
+        def probe(state: AgentState, obs, action, batch: Batch):
+            """The outputs on the probe set, and the TD targets ``batch`` would get."""
             next_q = nets.critic(state.critic_target, batch.next_obs,
                                  nets.actor(state.actor_target, batch.next_obs))
-            return batch.reward + batch.discount * next_q
+            return (nets.actor(state.actor_params, obs), nets.critic(state.critic_params, obs, action),
+                    batch.reward + batch.discount * next_q)
 
         def jax_batch(idx):
             done = jnp.asarray(data["done"][idx], jdtype)
@@ -235,7 +233,7 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
             rows.setdefault(name, Row(name, {})).stages[stage] = difference(a, b)
 
         def snapshot(stage: int, jax_info=None, torch_info=None, jax_y=None) -> None:
-            actor, critic = outputs(jax_state, probe_obs, probe_action)
+            actor, critic, _ = probe(jax_state, probe_obs, probe_action, jax_batch(stream[0]))
             with torch.no_grad():
                 record(stage, "actor(s)", actor, ref.actor(t_probe_obs))
                 record(stage, "critic(s, a)", critic, ref.critic(t_probe_obs, t_probe_action)[:, 0])
@@ -251,7 +249,7 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
         for k in range(1, steps + 1):
             idx = stream[k - 1]
             batch = jax_batch(idx)
-            y = td_target(jax_state, batch) if k in (1, steps) else None
+            y = probe(jax_state, probe_obs, probe_action, batch)[2] if k in (1, steps) else None
             jax_state, jax_info = update(jax_state, batch)
             torch_info = ref.update(torch_batch(idx))
             if k in (1, steps):

@@ -1,0 +1,161 @@
+"""The JAX agent against the PyTorch reference: updates, a training run, the command.
+
+Sizes: the one-update checks use the default networks (256, 256). The 500-update checks
+use (64, 64): in float32 the default networks are chaotic over that many updates (torch
+float32 against torch float64 alone drifts to ~0.25 after 500), so no two float32
+implementations can agree there to 1e-4; (64, 64) stays well-conditioned. The training
+runs use (64, 64) to keep the test short.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="the parity tests need PyTorch: pip install torch==2.13.0")
+
+from ddpg_jax import cli, parity  # noqa: E402
+from ddpg_jax.config import Config  # noqa: E402
+from ddpg_jax.train_step import Draws, make_train_step  # noqa: E402
+
+# Random-action Pendulum data with done = terminated or truncated, so that some targets
+# do not bootstrap.
+UPDATES = Config(bootstrap_on_truncation=False)
+SMALL = UPDATES.replace(hidden_sizes=(64, 64))
+
+
+def _all_names(report):
+    return {r.name for r in report.rows}
+
+
+def test_difference_is_max_abs_over_max_reference():
+    assert parity.difference([1.0, 2.0], [1.0, 4.0]) == (2.0, 0.5)
+    assert parity.difference(np.zeros(3), np.zeros(3)) == (0.0, 0.0)
+    assert parity.difference([], []) == (0.0, 0.0)
+    with pytest.raises(parity.ParityError, match="shapes differ"):
+        parity.difference(np.zeros(2), np.zeros(3))
+
+
+def test_one_update_float32():
+    report = parity.compare_updates(UPDATES, steps=1, dtype="float32")
+    assert report.ok, parity.format_updates(report)
+    assert report.worst(0) <= 1e-6 and report.worst(1) <= 1e-5
+    names = _all_names(report)
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        for layer in ("fc1", "fc2", "fc3"):
+            assert {f"{net}.{layer}.kernel", f"{net}.{layer}.bias"} <= names
+    for opt in ("actor_adam", "critic_adam"):
+        assert {f"{opt}.count", f"{opt}.mu.fc2.kernel", f"{opt}.nu.fc3.bias"} <= names
+    assert {"actor(s)", "critic(s, a)", "critic_loss", "actor_loss", "td_target"} <= names
+    # The initial states are equal exactly (the conversion is lossless).
+    assert all(r.stages[0] == (0.0, 0.0) for r in report.rows if "." in r.name)
+
+
+def test_one_update_float64():
+    report = parity.compare_updates(UPDATES, steps=1, dtype="float64")
+    assert report.worst(0) <= 1e-12 and report.worst(1) <= 1e-12, parity.format_updates(report)
+    # float64 stays inside its block.
+    assert not jax.config.jax_enable_x64 and jnp.zeros(1).dtype == jnp.float32
+
+
+@pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-4), ("float64", 1e-10)])
+def test_500_updates(dtype, tolerance):
+    report = parity.compare_updates(SMALL, steps=500, dtype=dtype)
+    assert report.worst(500) <= tolerance, parity.format_updates(report)
+    assert report.ok
+
+
+def test_record_draws_leaves_the_default_step_alone_and_reports_the_draws():
+    config = Config(hidden_sizes=(8,), batch_size=4, learning_starts=3, buffer_size=16,
+                    noise="gaussian", noise_scale=0.3)
+    plain = make_train_step(config, 3, 1)
+    recording = make_train_step(config, 3, 1, record_draws=True)
+    packed = plain.pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
+    a = jax.jit(plain.step)(jax.jit(plain.init)(jax.random.PRNGKey(0)), packed)
+    b = jax.jit(recording.step)(jax.jit(recording.init)(jax.random.PRNGKey(0)), packed)
+    assert len(a) == 3 and len(b) == 4 and isinstance(b[3], Draws)
+    np.testing.assert_array_equal(a[1], b[1])  # the same action from the same state
+
+    state = jax.jit(recording.init)(jax.random.PRNGKey(1))
+    state, action, draws = jax.jit(recording.first_action)(state, np.ones(3, np.float32))
+    step, act = jax.jit(recording.step), jax.jit(recording.agent.act)
+    for t in range(1, 6):
+        state, action, _, draws = step(state, packed)
+        if t < config.learning_starts:
+            assert (draws.indices == -1).all()
+        else:
+            assert draws.indices.shape == (4,) and (0 <= draws.indices).all()
+            assert (draws.indices < t).all()
+        # Gaussian noise: the action is clip(μ(s) + σ · normal) under the updated actor.
+        mu = act(state.agent.actor_params, np.ones(3, np.float32))
+        np.testing.assert_allclose(action, np.clip(mu + 0.3 * draws.normal, -1, 1), rtol=1e-6)
+        assert ((-1 <= draws.uniform) & (draws.uniform < 1)).all()
+
+
+def test_training_run_float64_ou_bootstrapping():
+    """2 000 Pendulum steps (10 episodes), OU noise, bootstrapping through truncation."""
+    config = Config(hidden_sizes=(64, 64), total_steps=2000)
+    report = parity.compare_training(config, dtype="float64")
+    assert len(report.jax_returns) == len(report.torch_returns) == 10
+    assert max(report.episode_rel) <= 1e-3 and report.ok, parity.format_training(report)
+    assert max(r.stages[2000][1] for r in report.params) <= 1e-6
+
+
+def test_training_run_float64_gaussian_tutorial_done_and_warmup():
+    """The other switches: Gaussian noise, the tutorial's done = terminated or truncated,
+    300 warm-up steps of uniform actions."""
+    config = Config(hidden_sizes=(64, 64), noise="gaussian", bootstrap_on_truncation=False,
+                    warmup_steps=300, learning_starts=256, total_steps=600)
+    report = parity.compare_training(config, dtype="float64")
+    assert len(report.jax_returns) == 3
+    assert report.ok, parity.format_training(report)
+
+
+def test_replayed_draws_catch_an_update_the_jax_step_did_not_do():
+    recorded = [Draws(np.full(4, -1, np.int32), np.zeros(1), np.zeros(1))] * 3
+    draws = parity._ReplayedDraws(recorded, torch.float32)
+    with pytest.raises(parity.ParityError, match="step 2"):
+        draws.indices(2, 10, 4)
+    recorded[1] = Draws(np.array([0, 1, 2, 9], np.int32), np.zeros(1), np.zeros(1))
+    with pytest.raises(parity.ParityError, match="fills to 5"):
+        draws.indices(1, 5, 4)
+
+
+@pytest.fixture
+def small_config(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text("hidden_sizes = [16, 16]\nbatch_size = 32\n")
+    return path
+
+
+def test_cli_parity_prints_the_table_and_exits_1_on_a_broken_tolerance(small_config, capsys, monkeypatch):
+    monkeypatch.setitem(parity.TOLERANCES, "float32", dict.fromkeys(parity.TOLERANCES["float32"], 0.0))
+    assert cli.main(["parity", "--steps", "3", "--config", str(small_config)]) == 1
+    out = capsys.readouterr().out
+    assert "after 3" in out and "critic.fc1.kernel" in out and "rel = max|jax - torch|" in out
+    assert "TOLERANCE BROKEN" in out and "!" in out
+
+
+def test_cli_parity_rejects_bad_arguments(capsys):
+    assert cli.main(["parity", "--steps", "0"]) == 2
+    assert "steps=0 is invalid" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        cli.main(["parity", "--dtype", "float16"])
+    assert e.value.code == 2
+
+
+def test_cli_parity_in_a_subprocess(small_config):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "ddpg_jax.cli", "parity", "--steps", "2", "--dtype", "float64",
+         "--config", str(small_config), "--json"],
+        capture_output=True, text=True, timeout=300, check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["ok"] and report["updates"]["dtype"] == "float64"
+    assert report["updates"]["worst_rel"]["2"] <= 1e-10
