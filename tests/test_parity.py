@@ -8,13 +8,18 @@ runs use (64, 64) to keep the test short.
 """
 
 import json
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch", reason="the parity tests need PyTorch: pip install torch==2.13.0")
+# CI sets DDPG_JAX_REQUIRE_TORCH so that a missing torch fails there instead of skipping.
+if os.environ.get("DDPG_JAX_REQUIRE_TORCH"):
+    import torch
+else:
+    torch = pytest.importorskip("torch", reason="the parity tests need PyTorch: pip install torch==2.13.0")
 
 from ddpg_jax import cli, parity  # noqa: E402
 from ddpg_jax.config import Config  # noqa: E402
@@ -73,12 +78,13 @@ def test_record_draws_leaves_the_default_step_alone_and_reports_the_draws():
     plain = make_train_step(config, 3, 1)
     recording = make_train_step(config, 3, 1, record_draws=True)
     packed = plain.pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
-    a = jax.jit(plain.step)(jax.jit(plain.init)(jax.random.PRNGKey(0)), packed)
-    b = jax.jit(recording.step)(jax.jit(recording.init)(jax.random.PRNGKey(0)), packed)
+    init = jax.jit(plain.init)  # the recording step's state is the same
+    a = jax.jit(plain.step)(init(jax.random.PRNGKey(0)), packed)
+    b = jax.jit(recording.step)(init(jax.random.PRNGKey(0)), packed)
     assert len(a) == 3 and len(b) == 4 and isinstance(b[3], Draws)
     np.testing.assert_array_equal(a[1], b[1])  # the same action from the same state
 
-    state = jax.jit(recording.init)(jax.random.PRNGKey(1))
+    state = init(jax.random.PRNGKey(1))
     state, action, draws = jax.jit(recording.first_action)(state, np.ones(3, np.float32))
     step, act = jax.jit(recording.step), jax.jit(recording.agent.act)
     for t in range(1, 6):

@@ -1,5 +1,7 @@
 """The PyTorch reference on its own, and its conversion to and from the JAX agent."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,7 +9,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-torch = pytest.importorskip("torch", reason="the torch reference needs PyTorch: pip install torch==2.13.0")
+# CI sets DDPG_JAX_REQUIRE_TORCH so that a missing torch fails there instead of skipping.
+if os.environ.get("DDPG_JAX_REQUIRE_TORCH"):
+    import torch
+else:
+    torch = pytest.importorskip("torch", reason="the torch reference needs PyTorch: pip install torch==2.13.0")
 
 from ddpg_jax import torch_ref  # noqa: E402
 from ddpg_jax.agent import make_agent  # noqa: E402
