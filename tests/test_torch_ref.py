@@ -245,3 +245,4 @@ def test_train_runs_and_is_reproducible():
     assert first.episode_returns == second.episode_returns
     assert first.agent.updates == config.total_steps - config.learning_starts + 1
     assert torch.isfinite(first.losses["critic_loss"])
+    assert torch_ref.benchmark_steps_per_second(config.replace(total_steps=50)) > 0

@@ -27,9 +27,16 @@ from ddpg_jax.torch_ref.ddpg import DDPG  # noqa: E402
 from ddpg_jax.torch_ref.networks import Actor, Critic  # noqa: E402
 from ddpg_jax.torch_ref.noise import GaussianNoise, OUNoise, make_noise  # noqa: E402
 from ddpg_jax.torch_ref.replay import Batch, ReplayBuffer  # noqa: E402
-from ddpg_jax.torch_ref.train import Draws, TorchDraws, TrainResult, scale_action, train  # noqa: E402
+from ddpg_jax.torch_ref.train import (  # noqa: E402
+    Draws,
+    TorchDraws,
+    TrainResult,
+    benchmark_steps_per_second,
+    scale_action,
+    train,
+)
 
 __all__ = [
     "DDPG", "Actor", "Batch", "Critic", "Draws", "GaussianNoise", "OUNoise", "ReplayBuffer",
-    "TorchDraws", "TrainResult", "make_noise", "scale_action", "train",
+    "TorchDraws", "TrainResult", "benchmark_steps_per_second", "make_noise", "scale_action", "train",
 ]
