@@ -23,6 +23,9 @@ from ddpg_jax.config import Config
 from ddpg_jax.noise import Noise, make_noise
 from ddpg_jax.replay.ring import RingBuffer, RingState, Transition, make_ring_buffer
 
+# What the step watches for non-finite values, in the order of ``TrainState.health``.
+HEALTH_FIELDS = ("critic_loss", "actor_loss", "q_mean", "action")
+
 
 class TrainState(NamedTuple):
     """The whole state of a training run that lives on the device."""
@@ -32,6 +35,10 @@ class TrainState(NamedTuple):
     noise: jax.Array
     key: jax.Array
     env_steps: jax.Array  # int32 [], transitions added so far
+    # int32 [len(HEALTH_FIELDS)]: the env step at which each watched quantity was first
+    # non-finite (0: never). Updated inside the step, so watching for divergence costs
+    # no host sync; the loop reads it where it syncs anyway (logging, checkpoints).
+    health: jax.Array
 
 
 class Losses(NamedTuple):
@@ -119,6 +126,7 @@ def make_train_step(
             noise=noise.init(dtype),
             key=run_key,
             env_steps=jnp.zeros((), jnp.int32),
+            health=jnp.zeros((len(HEALTH_FIELDS),), jnp.int32),
         )
 
     def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
@@ -216,7 +224,11 @@ def make_train_step(
         action, noise_state, drawn = explore(
             act_key, agent_state.actor_params, packed[sl_policy], noise_state, env_steps
         )
-        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps)
+        # One small vector op, so the watch adds a single fusion to the step.
+        finite = jnp.stack([jnp.isfinite(losses.critic_loss), jnp.isfinite(losses.actor_loss),
+                            jnp.isfinite(losses.q_mean), jnp.all(jnp.isfinite(action))])
+        health = jnp.where((state.health == 0) & ~finite, env_steps, state.health)
+        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps, health)
         if record_draws:
             # The same call as in learn (same key, same state), so the same indices.
             indices = jnp.where(
