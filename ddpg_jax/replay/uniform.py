@@ -74,7 +74,8 @@ def make_uniform_buffer(capacity: int, n_step: int = 1, gamma: float = 0.99) -> 
     def sample(key: jax.Array, state: RingState, batch_size: int, step=0) -> BufferSample:
         del step  # no schedule in uniform sampling
         ready = nstep.num_ready(state, n_step)
-        ranks = jax.random.randint(key, (batch_size,), 0, jnp.maximum(ready, 1))
+        # The ring buffer's own draw (int64 under jax_enable_x64), then int32 slots.
+        ranks = jax.random.randint(key, (batch_size,), 0, jnp.maximum(ready, 1)).astype(jnp.int32)
         slots = nstep.ready_slots(state, ranks, n_step)
         experience = nstep.assemble(
             state.data, slots, state.insert_pos, state.size, n_step, gamma
