@@ -10,8 +10,8 @@ Item ``i`` is drawn with probability ``P(i) = p_i^α / Σ_k p_k^α``; the sum tr
 with ``N`` the number of stored items, ``j`` over the sampled batch, and ``step`` the
 number of updates done before this sample (``AgentState.step``: β corrects the bias of
 the updates, so it follows their count, whatever ``learning_starts`` or the warm-up).
-Normalising by the batch's largest weight, as the original tutorial (and most
-implementations) do, only scales the update down; ``N`` cancels. The buffer-wide
+Normalising by the batch's largest weight, as the original tutorial and Dopamine do,
+only scales the update down; ``N`` cancels. The buffer-wide
 maximum of the paper's Algorithm 1 would need a min tree too, and once one item sits
 at ``p = ε`` it divides a typical weight by ``(p / ε)^{αβ}``, about 30 for p ≈ 1,
 ε = 1e-6, α = 0.6, β = 0.4: a cut in the critic's learning rate that the batch
