@@ -134,7 +134,12 @@ def make_prioritized_buffer(
 
     def set_priorities(state: PrioritizedState, indices: jax.Array, priorities: jax.Array):
         """Sets raw priorities ``p [B] >= 0`` of sampled slots (duplicates: the last wins;
-        indices outside ``[0, capacity)`` are skipped)."""
+        indices outside ``[0, capacity)`` are skipped).
+
+        Under ``jit``, let everything that reads the sample (its weights included) come
+        before this call in data order, as the train step does: a read of the old tree
+        scheduled after the update makes XLA keep a whole copy of it.
+        """
         p = jnp.asarray(priorities, jnp.float32)
         valid = (indices >= 0) & (indices < capacity)
         return state._replace(

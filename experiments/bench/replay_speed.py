@@ -156,9 +156,12 @@ def replay_variants(capacity: int, calls: int, rng):
             if kind == "prioritized add+sample+set":
                 state = buf.add(state, new)
             out = buf.sample(k, state, BATCH, 100)
+            used = out.experience.reward.sum() + out.weights.sum()
             if kind == "prioritized add+sample+set":
-                state = buf.set_priorities(state, out.indices, td + 1e-6)
-            return (state, acc + out.experience.reward.sum() + out.weights.sum()), None
+                # As in the train step, everything read from the sample is used before
+                # the priorities change (otherwise XLA keeps a copy of the old tree).
+                state = buf.set_priorities(state, out.indices, td + 1e-6 + 0.0 * used)
+            return (state, acc + used), None
 
         def scan_loop(state, key):
             return jax.lax.scan(body, (state, 0.0), jax.random.split(key, iters))[0]
