@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from ddpg_jax.replay.sum_tree import last_writer, layout, make_sum_tree
 
-SHAPES = [(1, 2), (9, 2), (37, 2), (8, 8), (37, 3), (70, 8)]
+SHAPES = [(1, 2), (9, 2), (37, 2), (8, 8), (37, 3), (70, 8), (300, 16)]
 SET_BATCH = 6
 FIND_BATCH = 5
 
@@ -46,7 +46,7 @@ def brute_find(leaf_values: np.ndarray, targets: np.ndarray) -> np.ndarray:
 op = st.one_of(
     st.tuples(
         st.just("set"),
-        st.lists(st.integers(0, 69), min_size=SET_BATCH, max_size=SET_BATCH),
+        st.lists(st.integers(0, 299), min_size=SET_BATCH, max_size=SET_BATCH),
         st.lists(st.integers(0, 20), min_size=SET_BATCH, max_size=SET_BATCH),
     ),
     st.tuples(
@@ -97,7 +97,7 @@ def test_eager_equals_jit():
 
 @given(
     shape=st.sampled_from(SHAPES),
-    idx=st.lists(st.integers(0, 69), min_size=SET_BATCH, max_size=SET_BATCH),
+    idx=st.lists(st.integers(0, 299), min_size=SET_BATCH, max_size=SET_BATCH),
     vals=st.lists(st.integers(0, 20), min_size=SET_BATCH, max_size=SET_BATCH),
 )
 def test_batched_update_equals_sequential_updates(shape, idx, vals):
@@ -152,7 +152,7 @@ def naive_find(tree: np.ndarray, target: float, capacity: int, fanout: int):
     return pos
 
 
-@pytest.mark.parametrize("fanout", [2, 8])
+@pytest.mark.parametrize("fanout", [2, 16])
 def test_rounding_guard_never_lands_on_zero_or_unwritten_slot(fanout):
     """Float32 trees with zero-priority and unwritten slots, probed with the targets that
     stratified sampling produces for u just below 1, and with the total itself: the

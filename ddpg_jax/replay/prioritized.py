@@ -73,7 +73,7 @@ def make_prioritized_buffer(
     alpha: float = 0.6,
     beta0: float = 0.4,
     beta_steps: int = 20_000,
-    fanout: int = 8,
+    fanout: int = 16,
 ) -> Buffer:
     """Proportional prioritized replay with n-step returns.
 
@@ -127,7 +127,9 @@ def make_prioritized_buffer(
         slots = tree_fns.find(state.tree, targets)
         probs = tree_fns.get(state.tree, slots) / total
         weights = jnp.power(state.ring.size.astype(jnp.float32) * probs, -beta(step))
-        weights = weights / jnp.max(weights)
+        largest = jnp.max(weights)
+        # XLA may divide by multiplying with a reciprocal; the largest weight stays exactly 1.
+        weights = jnp.where(weights >= largest, 1.0, weights / largest)
         r = state.ring
         experience = nstep.assemble(r.data, slots, r.insert_pos, r.size, n_step, gamma)
         return BufferSample(experience, slots, weights.astype(experience.reward.dtype))

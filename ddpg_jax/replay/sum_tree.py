@@ -12,11 +12,13 @@ Layout, level by level from the root, each level padded to a multiple of ``fanou
 
 The children of node ``q`` of level ``l`` are nodes ``q·fanout .. q·fanout + fanout - 1``
 of level ``l + 1``: one contiguous run, so one level of a search is one row gather
-``tree[offset[l + 1] + q·fanout + arange(fanout)]``. With the default fanout 8 a row is
-32 bytes, and a search touches ``log_8(capacity)`` rows per target instead of the
-``log_2(capacity)`` scattered pairs of a binary tree: about 6× faster here at capacity
-100 000 (see ``experiments/bench/replay_speed.py``). ``fanout=2`` is the textbook binary
-tree; the tests run both. The offsets are static Python integers, so the code ports to
+``tree[offset[l + 1] + q·fanout + arange(fanout)]``. With the default fanout 16 a row
+is 64 bytes, one cache line (levels start at multiples of 16), and a search or an
+update touches ``log_16(capacity)`` rows per item instead of the ``log_2(capacity)``
+scattered pairs of a binary tree: a find plus an update of 128 leaves takes about a
+third of the binary tree's time here at capacities 100 000 and 1 000 000
+(``experiments/bench/replay_speed.py``). ``fanout=2`` is the textbook binary tree; the
+tests run fanouts 2, 3 and 8 besides. The offsets are static Python integers, so the code ports to
 numpy or torch line for line.
 
 Padding and slots never written hold 0, and ``find`` never returns a leaf of value 0.
@@ -103,7 +105,7 @@ def _sequential_prefix(children: jax.Array) -> list[jax.Array]:
     return prefix
 
 
-def make_sum_tree(capacity: int, fanout: int = 8, dtype=jnp.float32) -> SumTree:
+def make_sum_tree(capacity: int, fanout: int = 16, dtype=jnp.float32) -> SumTree:
     """Builds the sum-tree functions for ``capacity`` leaves.
 
     Args:
