@@ -355,3 +355,12 @@ def test_checkpoint_holds_the_whole_run(reference):
     assert int(state.env_steps) == 900
     with pytest.raises(CheckpointError):
         load_checkpoint(path, {"x": np.zeros(1)})
+
+
+def test_prioritized_nstep_stop_and_resume_is_bitwise_identical(tmp_path):
+    """The sum tree, the β schedule and the n-step windows resume exactly too."""
+    config = CONFIG.replace(buffer="prioritized", n_step=3)
+    train(config, tmp_path / "straight", quiet=True)
+    train(config.replace(total_steps=700), tmp_path / "resumed", quiet=True)  # mid-episode
+    train(config, tmp_path / "resumed", resume=True, quiet=True)
+    assert_same_run(tmp_path / "straight", tmp_path / "resumed")
