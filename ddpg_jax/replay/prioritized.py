@@ -73,7 +73,7 @@ def make_prioritized_buffer(
     alpha: float = 0.6,
     beta0: float = 0.4,
     beta_steps: int = 20_000,
-    fanout: int = 8,
+    fanout: int = 16,
 ) -> Buffer:
     """Proportional prioritized replay with n-step returns.
 
@@ -127,14 +127,21 @@ def make_prioritized_buffer(
         slots = tree_fns.find(state.tree, targets)
         probs = tree_fns.get(state.tree, slots) / total
         weights = jnp.power(state.ring.size.astype(jnp.float32) * probs, -beta(step))
-        weights = weights / jnp.max(weights)
+        largest = jnp.max(weights)
+        # XLA may divide by multiplying with a reciprocal; the largest weight stays exactly 1.
+        weights = jnp.where(weights >= largest, 1.0, weights / largest)
         r = state.ring
         experience = nstep.assemble(r.data, slots, r.insert_pos, r.size, n_step, gamma)
         return BufferSample(experience, slots, weights.astype(experience.reward.dtype))
 
     def set_priorities(state: PrioritizedState, indices: jax.Array, priorities: jax.Array):
         """Sets raw priorities ``p [B] >= 0`` of sampled slots (duplicates: the last wins;
-        indices outside ``[0, capacity)`` are skipped)."""
+        indices outside ``[0, capacity)`` are skipped).
+
+        Under ``jit``, let everything that reads the sample (its weights included) come
+        before this call in data order, as the train step does: a read of the old tree
+        scheduled after the update makes XLA keep a whole copy of it.
+        """
         p = jnp.asarray(priorities, jnp.float32)
         valid = (indices >= 0) & (indices < capacity)
         return state._replace(
