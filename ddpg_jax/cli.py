@@ -186,6 +186,8 @@ def _parity(argv: list[str]) -> int:
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="precision of both implementations")
     parser.add_argument("--run", type=int, default=0, metavar="ENV_STEPS", help="also compare a training run of this many environment steps, episode by episode (default 0: no run)")
     parser.add_argument("--config", type=Path, default=None, help="TOML file of config fields (default: the default config)")
+    parser.add_argument("--buffer", choices=["uniform", "prioritized"], default=None, help="replay buffer of both implementations (default: the config's)")
+    parser.add_argument("--n-step", type=int, default=None, help="n of the n-step returns (default: the config's)")
     parser.add_argument("--json", action="store_true", help="print the differences as JSON")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -195,6 +197,8 @@ def _parity(argv: list[str]) -> int:
     from ddpg_jax.parity import format_report, run_parity
 
     config = Config.from_toml(args.config) if args.config else Config()
+    overrides = {"buffer": args.buffer, "n_step": args.n_step}
+    config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
     report = run_parity(config, steps=args.steps, dtype=args.dtype, run_steps=args.run)
     print(json.dumps(report.to_dict(), indent=2) if args.json else format_report(report))
     return 0 if report.ok else 1

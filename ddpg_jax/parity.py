@@ -3,14 +3,17 @@
 Two comparisons, both from one shared initial state (the JAX initialisation, converted
 into the torch reference with ``torch_ref.convert``):
 
-- ``compare_updates``: both implementations consume one stream of batches (transitions
-  of ``config.env_id`` under random actions, sampled by shared indices). After 0, 1 and
-  N updates it compares the actor's and critic's outputs, the losses and TD targets of
-  that update, every parameter, every target parameter, and the Adam moments and counts.
+- ``compare_updates``: both replay buffers (uniform or prioritized, one- or n-step, as
+  the config says) hold the same transitions of ``config.env_id`` under random actions,
+  and both implementations update on the same slots. After 0, 1 and N updates it
+  compares the actor's and critic's outputs, the (weighted) losses, TD targets and TD
+  errors of that update, the batch's n-step returns and bootstrap factors, the
+  importance weights and the priorities after the priority update, every parameter,
+  every target parameter, and the Adam moments and counts.
 - ``compare_training``: a whole training run. The JAX fused step (``record_draws=True``)
-  records every random number it uses (batch indices, the noise's standard normals,
+  records every random number it uses (batch slots, the noise's standard normals,
   warm-up uniforms); the torch training loop replays exactly those, so the two runs can be
-  compared episode by episode.
+  compared episode by episode, and their final priorities too.
 
 A difference is measured per array, with the torch reference ``b`` as the scale::
 
@@ -33,9 +36,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.agent import AgentState, Batch, make_agent
+from ddpg_jax.agent import AgentState
 from ddpg_jax.config import Config
 from ddpg_jax.envs import make_env, scale_action
+from ddpg_jax.replay import nstep
+from ddpg_jax.replay.prioritized import stratified_uniforms
+from ddpg_jax.replay.ring import Transition
+from ddpg_jax.replay.sum_tree import make_sum_tree
 from ddpg_jax.train_step import Draws, make_train_step
 
 DTYPES = ("float32", "float64")
@@ -48,6 +55,13 @@ TOLERANCES: dict[str, dict[str, float]] = {
     "float32": {"forward": 1e-6, "one": 1e-5, "many": 1e-4, "episode": 1e-2},
     "float64": {"forward": 1e-12, "one": 1e-12, "many": 1e-10, "episode": 1e-3},
 }
+
+# The share of prioritized draws that may land on another slot in torch than in JAX.
+# The torch reference searches one cumulative sum, JAX a sum tree: their partial sums
+# round differently, so a target within rounding of a boundary between two slots can go
+# either way. In float64 that takes a target within ~1e-16 of a boundary (none in the
+# tests); in float32, within ~1e-7 relative of the total.
+SLOT_MISMATCH_SHARE = {"float32": 1e-3, "float64": 0.0}
 
 RELATIVE = "rel = max|jax - torch| / max(max|torch|, tiny)"
 
@@ -139,17 +153,29 @@ class UpdateParity:
     steps: int
     tolerances: dict[int, float]  # stage -> max rel allowed
     rows: list[Row]
+    replay: str = "uniform replay"
+    # Prioritized replay: slots drawn, and how many the torch reference's own draw (from
+    # the same uniforms, by cumulative sum) put elsewhere than the JAX sum tree did.
+    draws: int = 0
+    slot_mismatches: int = 0
 
     def worst(self, stage: int) -> float:
         return max((r.stages[stage][1] for r in self.rows if stage in r.stages), default=0.0)
 
     @property
+    def allowed_mismatches(self) -> int:
+        return math.floor(SLOT_MISMATCH_SHARE[self.dtype] * self.draws)
+
+    @property
     def ok(self) -> bool:
-        return all(self.worst(k) <= tol for k, tol in self.tolerances.items())
+        return (all(self.worst(k) <= tol for k, tol in self.tolerances.items())
+                and self.slot_mismatches <= self.allowed_mismatches)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "dtype": self.dtype, "steps": self.steps, "ok": self.ok, "relative": RELATIVE,
+            "replay": self.replay, "draws": self.draws, "slot_mismatches": self.slot_mismatches,
+            "allowed_slot_mismatches": self.allowed_mismatches,
             "tolerances": {str(k): v for k, v in self.tolerances.items()},
             "worst_rel": {str(k): self.worst(k) for k in self.tolerances},
             "rows": {r.name: {str(k): {"abs": a, "rel": e} for k, (a, e) in r.stages.items()}
@@ -160,11 +186,12 @@ class UpdateParity:
 def collect_transitions(config: Config, count: int, seed: int) -> dict[str, np.ndarray]:
     """``count`` transitions of ``config.env_id`` under uniform random actions.
 
-    ``done`` follows ``config.bootstrap_on_truncation`` as in training.
+    ``done`` follows ``config.bootstrap_on_truncation`` as in training (1: no bootstrap);
+    ``episode_end`` is 1 on every episode's last step, terminated or truncated.
     """
     env, spec = make_env(config.env_id)
     rng = np.random.default_rng(seed)
-    keys = ("obs", "action", "reward", "next_obs", "done")
+    keys = ("obs", "action", "reward", "next_obs", "done", "episode_end")
     data: dict[str, list] = {k: [] for k in keys}
     obs, _ = env.reset(seed=config.seed)
     for _ in range(count):
@@ -172,98 +199,197 @@ def collect_transitions(config: Config, count: int, seed: int) -> dict[str, np.n
         next_obs, reward, terminated, truncated, _ = env.step(
             scale_action(action, spec.action_low, spec.action_high))
         done = terminated or (truncated and not config.bootstrap_on_truncation)
-        for k, v in zip(keys, (obs, action, reward, next_obs, float(done)), strict=True):
+        values = (obs, action, reward, next_obs, float(done), float(terminated or truncated))
+        for k, v in zip(keys, values, strict=True):
             data[k].append(v)
         obs = env.reset()[0] if terminated or truncated else next_obs
     env.close()
     return {k: np.asarray(v, np.float64) for k, v in data.items()}
 
 
+def _fill_buffers(buffer, ref, data: dict[str, np.ndarray], jdtype):
+    """Writes ``data`` into the JAX buffer (returns its state) and the torch one."""
+    transitions = Transition(
+        obs=jnp.asarray(data["obs"], jdtype), action=jnp.asarray(data["action"], jdtype),
+        reward=jnp.asarray(data["reward"], jdtype), next_obs=jnp.asarray(data["next_obs"], jdtype),
+        terminated=jnp.asarray(data["done"], jdtype), episode_end=jnp.asarray(data["episode_end"], jdtype))
+
+    @jax.jit
+    def add_all(xs):
+        example = jax.tree.map(lambda x: x[0], xs)
+        return jax.lax.scan(lambda s, x: (buffer.add(s, x), None), buffer.init(example), xs)[0]
+
+    for i in range(len(data["reward"])):
+        ref.push(data["obs"][i], data["action"][i], data["reward"][i], data["next_obs"][i],
+                 data["done"][i], episode_end=bool(data["episode_end"][i]))
+    return add_all(transitions)
+
+
 def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") -> UpdateParity:
-    """Runs ``steps`` updates of both implementations on one batch stream and compares
-    them after 0, 1 and ``steps`` updates.
+    """Runs ``steps`` updates of both implementations, each on the batch its own replay
+    buffer gives, and compares them after 0, 1 and ``steps`` updates.
+
+    Both buffers (``config.buffer``, ``config.n_step``) are filled with the same
+    transitions (``config.env_id`` under random actions, ``max(1000, batch_size)`` of them,
+    so a ``buffer_size`` below that wraps). Each update the JAX train step's ``learn``
+    samples a batch; the torch reference reads the same slots (the uniform draws come
+    from JAX's key); with prioritized replay it also draws its own slots from the same
+    stratification uniforms, and the two draws must agree (``slot_mismatches``). Then
+    both weigh, update, and (prioritized) set the new priorities. With prioritized
+    replay, both first set every item's priority from their own TD errors under the
+    initial networks (compared at stage 0), so that the first update is already weighted. Compared: the outputs
+    on a probe set, the losses, TD targets and TD errors, the batch's n-step returns and
+    bootstrap factors, the importance weights, every parameter, target and Adam moment,
+    and all ``p^α`` after the priority update.
 
     Args:
-      config: the run's config (sizes, learning rates, γ, τ, batch size, seed).
+      config: the run's config (sizes, learning rates, γ, τ, batch size, replay, seed).
       steps: number of updates (>= 1).
       dtype: ``"float32"`` or ``"float64"`` (JAX with ``jax_enable_x64``, torch.float64).
 
     Raises:
       ValueError: bad ``steps`` or ``dtype``, or torch is not installed.
+      ParityError: the torch buffer holds no ready item at a slot JAX sampled.
     """
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps={steps!r} is invalid; allowed: an integer >= 1")
     torch, torch_ref, convert = _torch_ref()
     with _precision(dtype) as (jdtype, tdtype):
         data = collect_transitions(config, max(1000, config.batch_size), config.seed)
-        rng = np.random.default_rng([config.seed, 2])
-        stream = rng.integers(0, len(data["reward"]), (steps, config.batch_size))
-
         obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
-        agent = make_agent(config, obs_dim, act_dim, jdtype)
-        nets = agent.networks
-        jax_state = jax.jit(agent.init)(jax.random.PRNGKey(config.seed))
+        ts = make_train_step(config, obs_dim, act_dim, jdtype)
+        nets, buffer = ts.agent.networks, ts.buffer
+        jax_state = jax.jit(ts.agent.init)(jax.random.PRNGKey(config.seed))
         ref = torch_ref.DDPG(config, obs_dim, act_dim, tdtype)
         convert.load_agent_state(ref, jax_state)
-
-        update = jax.jit(agent.update)
+        buffer_state = _fill_buffers(buffer, ref.replay_buffer, data, jdtype)
+        if int(buffer.num_ready(buffer_state)) != ref.replay_buffer.num_ready():
+            raise ParityError(f"ready items: {int(buffer.num_ready(buffer_state))} (JAX) vs "
+                              f"{ref.replay_buffer.num_ready()} (torch)")
+        leaves = None
+        if buffer.prioritized:
+            leaves = make_sum_tree(buffer.capacity, dtype=jdtype).leaves
+            buffer_state, jax_td, torch_td = _prime_priorities(config, ts, jax_state, buffer_state, ref)
 
         @jax.jit
-        def probe(state: AgentState, obs, action, batch: Batch):
-            """The outputs on the probe set, and the TD targets ``batch`` would get."""
-            next_q = nets.critic(state.critic_target, batch.next_obs,
-                                 nets.actor(state.actor_target, batch.next_obs))
-            return (nets.actor(state.actor_params, obs), nets.critic(state.critic_params, obs, action),
-                    batch.reward + batch.discount * next_q)
+        def learn(key, agent_state: AgentState, buffer_state):
+            """The train step's update, its TD targets, and the priority update."""
+            sample = buffer.sample(key, buffer_state, config.batch_size, agent_state.step)
+            exp = sample.experience
+            next_q = nets.critic(agent_state.critic_target, exp.next_obs,
+                                 nets.actor(agent_state.actor_target, exp.next_obs))
+            agent_state, info, _, priorities = ts.learn(key, agent_state, buffer_state)
+            buffer_state = buffer.set_priorities(buffer_state, sample.indices, priorities)
+            return agent_state, buffer_state, info, sample, exp.reward + exp.discount * next_q
 
-        def jax_batch(idx):
-            done = jnp.asarray(data["done"][idx], jdtype)
-            return Batch(*(jnp.asarray(data[k][idx], jdtype) for k in ("obs", "action", "reward", "next_obs")),
-                         discount=config.gamma * (1.0 - done))
-
-        def torch_batch(idx):
-            t = {k: torch.from_numpy(data[k][idx]).to(tdtype) for k in data}
-            return torch_ref.Batch(t["obs"], t["action"], t["reward"][:, None], t["next_obs"],
-                                   t["done"][:, None])
+        @jax.jit
+        def probe(state: AgentState, obs, action):
+            return nets.actor(state.actor_params, obs), nets.critic(state.critic_params, obs, action)
 
         probe_obs = jnp.asarray(data["obs"], jdtype)
         probe_action = jnp.asarray(data["action"], jdtype)
         t_probe_obs = torch.from_numpy(data["obs"]).to(tdtype)
         t_probe_action = torch.from_numpy(data["action"]).to(tdtype)
-
         rows: dict[str, Row] = {}
 
         def record(stage: int, name: str, a, b) -> None:
             rows.setdefault(name, Row(name, {})).stages[stage] = difference(a, b)
 
-        def snapshot(stage: int, jax_info=None, torch_info=None, jax_y=None) -> None:
-            actor, critic, _ = probe(jax_state, probe_obs, probe_action, jax_batch(stream[0]))
+        def snapshot(stage: int) -> None:
+            actor, critic = probe(jax_state, probe_obs, probe_action)
             with torch.no_grad():
                 record(stage, "actor(s)", actor, ref.actor(t_probe_obs))
                 record(stage, "critic(s, a)", critic, ref.critic(t_probe_obs, t_probe_action)[:, 0])
-            if jax_info is not None:
-                record(stage, "critic_loss", jax_info.critic_loss, torch_info["critic_loss"])
-                record(stage, "actor_loss", jax_info.actor_loss, torch_info["actor_loss"])
-                record(stage, "td_target", jax_y, torch_info["target_q"][:, 0])
+            if leaves is not None:
+                record(stage, "priorities p^a", leaves(buffer_state.tree), ref.replay_buffer.powered())
             theirs = flatten_state(convert.agent_state_from_torch(ref))
             for name, value in flatten_state(jax_state).items():
                 record(stage, name, value, theirs[name])
 
         snapshot(0)
+        if buffer.prioritized:
+            record(0, "td_error", jax_td, torch_td)
+        base_key = jax.random.PRNGKey(config.seed + 1)
+        mismatches = 0
         for k in range(1, steps + 1):
-            idx = stream[k - 1]
-            batch = jax_batch(idx)
-            y = probe(jax_state, probe_obs, probe_action, batch)[2] if k in (1, steps) else None
-            jax_state, jax_info = update(jax_state, batch)
-            torch_info = ref.update(torch_batch(idx))
-            if k in (1, steps):
-                snapshot(k, jax_info, torch_info, y)
+            key = jax.random.fold_in(base_key, k)
+            jax_state, buffer_state, info, sample, y = learn(key, jax_state, buffer_state)
+            slots = torch.from_numpy(np.asarray(sample.indices).astype(np.int64))
+            if not ref.replay_buffer.is_ready(slots):
+                raise ParityError(f"update {k}: JAX sampled a slot that the torch buffer holds no ready item in")
+            if buffer.prioritized:
+                u = stratified_uniforms(key, config.batch_size, jdtype)
+                own = ref.replay_buffer.find(torch.from_numpy(np.array(u)))
+                mismatches += int((own != slots).sum())
+            batch = ref.replay_buffer.sample(slots)
+            torch_info = ref.learn(slots)
+            if k not in (1, steps):
+                continue
+            gamma_n = ref.gamma if batch.gamma_n is None else batch.gamma_n[:, 0]
+            record(k, "batch reward", sample.experience.reward, batch.reward[:, 0])
+            record(k, "batch discount", sample.experience.discount, (1 - batch.done[:, 0]) * gamma_n)
+            if buffer.prioritized:
+                record(k, "weights", sample.weights, torch_info["weights"])
+            record(k, "critic_loss", info.critic_loss, torch_info["critic_loss"])
+            record(k, "actor_loss", info.actor_loss, torch_info["actor_loss"])
+            record(k, "td_target", y, torch_info["target_q"][:, 0])
+            record(k, "td_error", info.td_error, torch_info["td_error"][:, 0])
+            snapshot(k)
 
     tol = TOLERANCES[dtype]
     tolerances = {0: tol["forward"], 1: tol["one"]}
     if steps > 1:
         tolerances[steps] = tol["many"]
-    return UpdateParity(dtype, steps, tolerances, list(rows.values()))
+    draws = steps * config.batch_size if buffer.prioritized else 0
+    return UpdateParity(dtype, steps, tolerances, list(rows.values()), _describe(config), draws, mismatches)
+
+
+def _prime_priorities(config: Config, ts, agent_state: AgentState, buffer_state, ref):
+    """Sets every ready item's priority to ``|δ| + per_eps`` under the initial networks,
+    in both buffers, each from its own TD errors, so that the first compared update
+    already draws and weighs by unequal priorities (fresh items all share the maximum).
+
+    Returns:
+      ``(buffer_state, jax δ [R], torch δ [R])`` over the ready slots in ascending order.
+    """
+    torch, _, _ = _torch_ref()
+    nets, buffer = ts.agent.networks, ts.buffer
+    slots = torch.nonzero(ref.replay_buffer.ready).flatten()  # the same set as JAX's (checked)
+
+    @jax.jit
+    def prime(agent_state: AgentState, buffer_state, slots):
+        ring = buffer_state.ring
+        exp = nstep.assemble(ring.data, slots, ring.insert_pos, ring.size, buffer.n_step, config.gamma)
+        next_q = nets.critic(agent_state.critic_target, exp.next_obs,
+                             nets.actor(agent_state.actor_target, exp.next_obs))
+        td = exp.reward + exp.discount * next_q - nets.critic(agent_state.critic_params, exp.obs, exp.action)
+        return buffer.set_priorities(buffer_state, slots, jnp.abs(td) + config.per_eps), td
+
+    buffer_state, jax_td = prime(agent_state, buffer_state, jnp.asarray(slots.numpy(), jnp.int32))
+    return buffer_state, jax_td, prime_torch_priorities(ref, config.per_eps)
+
+
+def prime_torch_priorities(ref, per_eps: float):
+    """The torch half of ``_prime_priorities``: sets every ready item of ``ref``'s
+    prioritized buffer to ``|δ| + per_eps`` under its current networks; returns ``δ [R]``
+    over the ready slots in ascending order."""
+    torch, _, _ = _torch_ref()
+    buffer = ref.replay_buffer
+    slots = torch.nonzero(buffer.ready).flatten()
+    batch = buffer.sample(slots)
+    with torch.no_grad():
+        next_q = ref.critic_target(batch.next_state, ref.actor_target(batch.next_state))
+        target = batch.reward + (1 - batch.done) * batch.gamma_n * next_q
+        td = (target - ref.critic(batch.state, batch.action))[:, 0]
+    buffer.update_priorities(slots, td.abs() + per_eps)
+    return td
+
+
+def _describe(config: Config) -> str:
+    replay = f"{config.buffer} replay"
+    if config.buffer == "prioritized":
+        replay += f" (alpha {config.per_alpha}, beta0 {config.per_beta0})"
+    return replay + (f", {config.n_step}-step returns" if config.n_step > 1 else "")
 
 
 class _ReplayedDraws:
@@ -282,15 +408,17 @@ class _ReplayedDraws:
         return (self.torch.from_numpy(d.normal).to(self.dtype),
                 self.torch.from_numpy(d.uniform).to(self.dtype))
 
-    def indices(self, step: int, size: int, batch_size: int):
+    def indices(self, step: int, buffer, batch_size: int):
         idx = self.recorded[step].indices
         if idx[0] < 0:
             raise ParityError(f"at environment step {step} the torch loop updates and the JAX step does not")
-        if idx.shape != (batch_size,) or idx.max() >= size:
+        slots = self.torch.from_numpy(idx.astype(np.int64))
+        if idx.shape != (batch_size,) or not buffer.is_ready(slots):
             raise ParityError(f"at environment step {step} the JAX step sampled slots "
-                              f"{idx.min()}..{idx.max()} of a buffer the torch loop fills to {size}")
+                              f"{idx.min()}..{idx.max()}, not all of which hold a ready item in the torch "
+                              f"buffer ({buffer.num_ready()} ready of {len(buffer)} stored)")
         self.updates.append(step)
-        return self.torch.from_numpy(idx.astype(np.int64))
+        return slots
 
 
 @dataclasses.dataclass
@@ -329,7 +457,8 @@ def _run_jax_recorded(config: Config, steps: int, dtype):
 
     Returns:
       ``(spec, initial, final, returns, draws)``: the environment's ``EnvSpec``, the
-      initial and final ``AgentState`` (numpy copies), the episode returns, and one
+      initial ``AgentState`` (a numpy copy), the final one flattened by ``flatten_state``
+      (with prioritized replay, plus every slot's ``p^α``), the episode returns, and one
       ``Draws`` per action picked (index ``t``: the action after ``t`` steps).
     """
     env, spec = make_env(config.env_id)
@@ -358,14 +487,18 @@ def _run_jax_recorded(config: Config, steps: int, dtype):
             returns.append(episode_return)
             episode_return = 0.0
     env.close()
-    final = jax.tree.map(np.array, state.agent)
+    final = flatten_state(jax.tree.map(np.array, state.agent))
+    if ts.buffer.prioritized:
+        final["priorities p^a"] = np.array(make_sum_tree(ts.buffer.capacity, dtype=dtype).leaves(state.buffer.tree))
     return spec, initial, final, returns, [Draws(*map(np.array, d)) for d in jax.device_get(recorded)]
 
 
 def compare_training(config: Config, steps: int | None = None, dtype: str = "float64") -> TrainingParity:
     """Trains both implementations for ``steps`` environment steps (default
     ``config.total_steps``) from one initial state on one stream of draws, and compares
-    the per-episode returns and the final states.
+    the per-episode returns and the final states (with prioritized replay, the final
+    priorities too). The torch loop updates on the slots the JAX step sampled; each must
+    hold a ready item in the torch buffer as well.
 
     Raises:
       ValueError: bad ``steps`` or ``dtype``, or torch is not installed.
@@ -390,8 +523,9 @@ def compare_training(config: Config, steps: int | None = None, dtype: str = "flo
             error = (f"the JAX step updated at {len(jax_updates)} environment steps, the torch "
                      f"loop at {len(draws.updates)}")
         theirs = flatten_state(convert.agent_state_from_torch(result.agent))
-        params = [Row(name, {steps: difference(value, theirs[name])})
-                  for name, value in flatten_state(final).items()]
+        if "priorities p^a" in final:
+            theirs["priorities p^a"] = result.agent.replay_buffer.powered().numpy()
+        params = [Row(name, {steps: difference(value, theirs[name])}) for name, value in final.items()]
     return TrainingParity(dtype, steps, tolerance, jax_returns, result.episode_returns, params, error)
 
 
@@ -433,8 +567,8 @@ def format_updates(report: UpdateParity) -> str:
     width = max(len(r.name) for r in report.rows)
     head = f"{'quantity':<{width}}" + "".join(f"  {'after ' + str(k):^21}" for k in stages)
     sub = " " * width + "".join(f"  {'abs':>9} {'rel':>9}  " for _ in stages)
-    lines = [f"JAX vs the torch reference, {report.dtype}, {report.steps} updates on a shared batch "
-             f"stream; {RELATIVE}", head, sub]
+    lines = [f"JAX vs the torch reference, {report.dtype}, {report.replay}, {report.steps} updates "
+             f"on the same slots; {RELATIVE}", head, sub]
     for r in report.rows:
         cells = []
         for k in stages:
@@ -446,6 +580,9 @@ def format_updates(report: UpdateParity) -> str:
         lines.append(f"{r.name:<{width}}" + "".join(cells))
     lines.append(f"{'max rel':<{width}}" + "".join(f"  {'':>9} {_fmt(report.worst(k))}  " for k in stages))
     lines.append(f"{'tolerance':<{width}}" + "".join(f"  {'':>9} {_fmt(report.tolerances[k])}  " for k in stages))
+    if report.draws:
+        lines.append(f"prioritized draws: {report.slot_mismatches} of {report.draws} slots differ between the "
+                     f"JAX sum tree and the torch cumulative sum (allowed {report.allowed_mismatches})")
     lines.append("updates: " + ("ok" if report.ok else "TOLERANCE BROKEN (marked !)"))
     return "\n".join(lines)
 

@@ -72,8 +72,9 @@ class Draws(NamedTuple):
 
 class TrainStep(NamedTuple):
     """``init(key) -> TrainState``; ``first_action(state, obs) -> (state, action)``;
-    ``step(state, packed) -> (state, action, Losses)``; ``pack(...)`` builds ``packed``.
-    With ``record_draws=True``, ``first_action`` and ``step`` also return the step's ``Draws``.
+    ``step(state, packed) -> (state, action, Losses)``; ``pack(...)`` builds ``packed``;
+    ``learn(key, agent_state, buffer_state)`` is the update inside ``step``. With
+    ``record_draws=True``, ``first_action`` and ``step`` also return the step's ``Draws``.
 
     None of them is jitted: the caller jits (``donate_argnums=0``)."""
 
@@ -81,6 +82,7 @@ class TrainStep(NamedTuple):
     first_action: Any
     step: Any
     pack: Any
+    learn: Any
     agent: Agent
     buffer: Buffer
     noise: Noise
@@ -100,7 +102,7 @@ def make_train_step(
         default step traces none of it).
     """
     agent = make_agent(config, obs_dim, act_dim, dtype)
-    buffer = make_buffer(config)
+    buffer = make_buffer(config, dtype)
     noise = make_noise(config, act_dim)
     per_eps = config.per_eps
     batch_size = config.batch_size
@@ -176,6 +178,13 @@ def make_train_step(
         return state, action
 
     def learn(key, agent_state: AgentState, buffer_state):
+        """One update on a batch the buffer samples with ``key``.
+
+        Returns:
+          ``(agent_state, UpdateInfo, BufferSample, priorities [B])``: the new priorities
+          ``|δ| + per_eps`` of the sampled slots, for ``buffer.set_priorities`` (the
+          step sets them; the parity checks call this directly).
+        """
         # step = updates done so far: it drives the prioritized buffer's β schedule.
         sample = buffer.sample(key, buffer_state, batch_size, agent_state.step)
         exp = sample.experience
@@ -187,8 +196,12 @@ def make_train_step(
             discount=exp.discount,
         )
         agent_state, info = agent.update(agent_state, batch, sample.weights)
+        return agent_state, info, sample, jnp.abs(info.td_error) + per_eps
+
+    def update_branch(key, agent_state: AgentState, buffer_state):
+        agent_state, info, sample, priorities = learn(key, agent_state, buffer_state)
         losses = Losses(info.critic_loss, info.actor_loss, info.q_mean)
-        return agent_state, losses, sample.indices, jnp.abs(info.td_error) + per_eps
+        return agent_state, losses, sample.indices, priorities
 
     def skip(key, agent_state: AgentState, buffer_state):
         zero = jnp.zeros((), dtype)
@@ -226,7 +239,7 @@ def make_train_step(
 
         agent_state, losses, slots, priorities = jax.lax.cond(
             buffer.can_sample(buffer_state, learning_starts),
-            learn,
+            update_branch,
             skip,
             learn_key,
             state.agent,
@@ -251,4 +264,4 @@ def make_train_step(
             return new_state, action, losses, Draws(slots, *drawn)
         return new_state, action, losses
 
-    return TrainStep(init, first_action, step, pack, agent, buffer, noise)
+    return TrainStep(init, first_action, step, pack, learn, agent, buffer, noise)

@@ -120,13 +120,80 @@ def test_training_run_float64_gaussian_tutorial_done_and_warmup():
 
 
 def test_replayed_draws_catch_an_update_the_jax_step_did_not_do():
+    from ddpg_jax import torch_ref
+
     recorded = [Draws(np.full(4, -1, np.int32), np.zeros(1), np.zeros(1))] * 3
     draws = parity._ReplayedDraws(recorded, torch.float32)
+    buffer = torch_ref.ReplayBuffer(10, 1, 1)
+    for t in range(5):
+        buffer.push([t], [0.0], 0.0, [t], 0.0)
     with pytest.raises(parity.ParityError, match="step 2"):
-        draws.indices(2, 10, 4)
+        draws.indices(2, buffer, 4)
     recorded[1] = Draws(np.array([0, 1, 2, 9], np.int32), np.zeros(1), np.zeros(1))
-    with pytest.raises(parity.ParityError, match="fills to 5"):
-        draws.indices(1, 5, 4)
+    with pytest.raises(parity.ParityError, match="5 ready of 5 stored"):
+        draws.indices(1, buffer, 4)
+    # An n-step item still waiting for its window is not ready either.
+    nstep = torch_ref.NStepReplayBuffer(10, 1, 1, n_step=3)
+    for t in range(5):
+        nstep.push([t], [0.0], 0.0, [t], 0.0, episode_end=False)
+    recorded[1] = Draws(np.array([0, 1, 2, 3], np.int32), np.zeros(1), np.zeros(1))
+    with pytest.raises(parity.ParityError, match="3 ready of 5 stored"):
+        draws.indices(1, nstep, 4)
+    np.testing.assert_array_equal(draws.indices(1, buffer, 4).numpy(), [0, 1, 2, 3])
+
+
+# Prioritized replay with 3-step returns over a ring that wraps (1 000 transitions into
+# 700 slots), with the tutorial's done so that some windows end without bootstrapping.
+PER = UPDATES.replace(buffer="prioritized", n_step=3, buffer_size=700)
+PER_ROWS = {"weights", "td_error", "priorities p^a", "batch reward", "batch discount", "critic_loss"}
+
+
+@pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-5), ("float64", 1e-12)])
+def test_one_prioritized_n_step_update(dtype, tolerance):
+    """The weighted critic loss, TD errors, weights, n-step targets and the priorities set
+    after the update, and the whole state after it, at the default networks."""
+    report = parity.compare_updates(PER, steps=1, dtype=dtype)
+    assert report.ok and report.worst(1) <= tolerance, parity.format_updates(report)
+    assert PER_ROWS <= _all_names(report)
+    assert report.draws == 128 and report.slot_mismatches == 0
+
+
+@pytest.mark.parametrize("config, dtype, steps, tolerance", [
+    # float64: 500 updates, the draws of the two implementations identical throughout.
+    (PER.replace(hidden_sizes=(64, 64)), "float64", 500, 1e-10),
+    # float32 with prioritized replay: 50 updates. Every weight of a batch is divided by
+    # that of its lowest-priority item, whose p = |δ| + ε comes from a δ = y - Q that
+    # float32 resolves only to ~1e-6 (Q ~ 10-100); from time to time that moves a whole
+    # batch's weights (here between updates 75 and 80 of the default-config variant),
+    # and later updates carry it on, between torch float32 and torch float64 as well
+    # (experiments/parity/per_drift.py).
+    (PER.replace(hidden_sizes=(64, 64)), "float32", 50, 1e-4),
+    # Uniform 3-step replay has no such feedback: 500 updates in float32.
+    (SMALL.replace(n_step=3, buffer_size=700), "float32", 500, 1e-4),
+])
+def test_many_replay_updates(config, dtype, steps, tolerance):
+    report = parity.compare_updates(config, steps=steps, dtype=dtype)
+    assert report.worst(steps) <= tolerance and report.ok, parity.format_updates(report)
+    if config.buffer == "prioritized":
+        assert report.draws == steps * config.batch_size
+        # float32: a target within rounding of a slot boundary may go either way
+        # (parity.SLOT_MISMATCH_SHARE); float64: never here.
+        assert report.slot_mismatches <= (0 if dtype == "float64" else report.allowed_mismatches)
+
+
+def test_training_run_float64_prioritized_n_step_wrapping():
+    """2 000 Pendulum steps into a ring of 1 500 with prioritized replay, 3-step returns
+    and the tutorial's done: new items at the maximum priority as their windows complete,
+    the tail flush at each episode end, priority updates after every update, and the
+    wrap. Small networks: at (64, 64) the priority feedback amplifies float64 rounding
+    itself past 1e-3 within ~800 steps (a 1-ulp change of one torch weight does the same)."""
+    config = Config(hidden_sizes=(16, 16), total_steps=2000, buffer="prioritized", n_step=3,
+                    buffer_size=1500, bootstrap_on_truncation=False)
+    report = parity.compare_training(config, dtype="float64")
+    assert len(report.jax_returns) == len(report.torch_returns) == 10
+    assert report.ok and max(report.episode_rel) <= 1e-6, parity.format_training(report)
+    final = {r.name: r.stages[2000][1] for r in report.params}
+    assert "priorities p^a" in final and max(final.values()) <= 1e-5, final
 
 
 @pytest.fixture

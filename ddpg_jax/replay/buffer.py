@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import jax.numpy as jnp
+
 from ddpg_jax.replay.prioritized import make_prioritized_buffer
 from ddpg_jax.replay.uniform import Buffer, make_uniform_buffer
 
@@ -11,10 +13,11 @@ if TYPE_CHECKING:  # config is on the same floor; only its fields are read here
     from ddpg_jax.config import Config
 
 
-def make_buffer(config: Config) -> Buffer:
+def make_buffer(config: Config, dtype=jnp.float32) -> Buffer:
     """A uniform or prioritized buffer (``config.buffer``) of ``config.buffer_size``
     one-step transitions that samples ``config.n_step``-step transitions with
-    ``config.gamma``; PER settings from ``config.per_*``.
+    ``config.gamma``; PER settings from ``config.per_*``. ``dtype`` is the float dtype of
+    the run (the prioritized buffer keeps its priorities in it).
 
     Raises:
       ValueError: on an unknown ``config.buffer`` or invalid replay settings.
@@ -29,5 +32,6 @@ def make_buffer(config: Config) -> Buffer:
             alpha=config.per_alpha,
             beta0=config.per_beta0,
             beta_steps=config.per_beta_steps,
+            dtype=dtype,
         )
     raise ValueError(f"buffer={config.buffer!r} is invalid; allowed: 'uniform' or 'prioritized'")

@@ -39,21 +39,29 @@ from ddpg_jax.replay.uniform import Buffer, check_n_step
 
 class PrioritizedState(NamedTuple):
     """The stored items, the sum tree of ``p^α`` over their slots (0: never drawn) and
-    the largest priority set so far (float32 [])."""
+    the largest priority set so far (``[]``); both in the buffer's priority dtype."""
 
     ring: RingState
     tree: jax.Array
     max_priority: jax.Array
 
 
-def beta_schedule(beta0: float, beta_steps: int):
-    """``step -> β``: linear from ``beta0`` at step 0 to exactly 1 at ``beta_steps``."""
+def beta_schedule(beta0: float, beta_steps: int, dtype=jnp.float32):
+    """``step -> β``: linear from ``beta0`` at step 0 to exactly 1 at ``beta_steps``,
+    computed in ``dtype`` as ``1 - (1 - β0) · max(1 - step / beta_steps, 0)``."""
 
     def beta(step: jax.Array) -> jax.Array:
-        left = jnp.maximum(1.0 - jnp.asarray(step, jnp.float32) / beta_steps, 0.0)
+        left = jnp.maximum(1.0 - jnp.asarray(step, dtype) / beta_steps, 0.0)
         return 1.0 - (1.0 - beta0) * left
 
     return beta
+
+
+def stratified_uniforms(key: jax.Array, batch_size: int, dtype=jnp.float32) -> jax.Array:
+    """The ``[batch_size]`` U[0, 1) draws behind one stratified sample: draw ``b`` picks
+    the target ``(b + u_b) · total / batch_size``. ``sample`` draws exactly these from its
+    key (the torch reference's parity replays them)."""
+    return jax.random.uniform(key, (batch_size,), dtype)
 
 
 def check_per(alpha: float, beta0: float, beta_steps: int) -> None:
@@ -74,6 +82,7 @@ def make_prioritized_buffer(
     beta0: float = 0.4,
     beta_steps: int = 20_000,
     fanout: int = 16,
+    dtype=jnp.float32,
 ) -> Buffer:
     """Proportional prioritized replay with n-step returns.
 
@@ -85,6 +94,8 @@ def make_prioritized_buffer(
       beta0: β at step 0.
       beta_steps: updates over which β rises linearly to 1.
       fanout: children per sum-tree node.
+      dtype: float dtype of the priorities, the sum tree, β and the draws (float32;
+        float64 under ``jax_enable_x64`` for the parity checks).
 
     Raises:
       ValueError: naming the first invalid argument.
@@ -92,20 +103,20 @@ def make_prioritized_buffer(
     ring = make_ring_buffer(capacity)
     check_n_step(capacity, n_step)
     check_per(alpha, beta0, beta_steps)
-    tree_fns = make_sum_tree(capacity, fanout)
-    beta = beta_schedule(beta0, beta_steps)
+    tree_fns = make_sum_tree(capacity, fanout, dtype)
+    beta = beta_schedule(beta0, beta_steps, dtype)
 
     # p^α overflows float32 for large priorities and α (1e6^10); capped leaves keep the
     # total finite, so sampling stays defined (such items become equally likely).
-    leaf_cap = float(jnp.finfo(jnp.float32).max) / (2 * capacity)
+    leaf_cap = float(jnp.finfo(dtype).max) / (2 * capacity)
 
     def leaf_values(priorities: jax.Array) -> jax.Array:
-        p = jnp.asarray(priorities, jnp.float32)
+        p = jnp.asarray(priorities, dtype)
         powered = jnp.minimum(jnp.power(jnp.where(p > 0, p, 1.0), alpha), leaf_cap)
         return jnp.where(p > 0, powered, 0.0)
 
     def init(example) -> PrioritizedState:
-        return PrioritizedState(ring.init(example), tree_fns.init(), jnp.ones((), jnp.float32))
+        return PrioritizedState(ring.init(example), tree_fns.init(), jnp.ones((), dtype))
 
     def add(state: PrioritizedState, item) -> PrioritizedState:
         """Writes ``item``; it (and any older item its arrival completes) gets the maximum
@@ -122,11 +133,11 @@ def make_prioritized_buffer(
     def sample(key: jax.Array, state: PrioritizedState, batch_size: int, step=0) -> BufferSample:
         """Stratified proportional sampling; ``step`` (updates done) sets β."""
         total = tree_fns.total(state.tree)
-        u = jax.random.uniform(key, (batch_size,), jnp.float32)
-        targets = (jnp.arange(batch_size, dtype=jnp.float32) + u) * (total / batch_size)
+        u = stratified_uniforms(key, batch_size, dtype)
+        targets = (jnp.arange(batch_size, dtype=dtype) + u) * (total / batch_size)
         slots = tree_fns.find(state.tree, targets)
         probs = tree_fns.get(state.tree, slots) / total
-        weights = jnp.power(state.ring.size.astype(jnp.float32) * probs, -beta(step))
+        weights = jnp.power(state.ring.size.astype(dtype) * probs, -beta(step))
         largest = jnp.max(weights)
         # XLA may divide by multiplying with a reciprocal; the largest weight stays exactly 1.
         weights = jnp.where(weights >= largest, 1.0, weights / largest)
@@ -142,7 +153,7 @@ def make_prioritized_buffer(
         before this call in data order, as the train step does: a read of the old tree
         scheduled after the update makes XLA keep a whole copy of it.
         """
-        p = jnp.asarray(priorities, jnp.float32)
+        p = jnp.asarray(priorities, dtype)
         valid = (indices >= 0) & (indices < capacity)
         return state._replace(
             tree=tree_fns.update(state.tree, indices, leaf_values(p)),

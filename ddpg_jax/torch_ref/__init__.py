@@ -1,9 +1,9 @@
 """The PyTorch 2 reference: the original tutorial's DDPG, written plainly.
 
-The tutorial's design (``Actor``, ``Critic``, ``ReplayBuffer``, ``OUNoise``, ``DDPG`` with
-``update()``, and a training loop) driven by the same ``Config`` and the same semantics
-switches as the JAX package, so that the two can be compared number for number
-(``ddpg_jax.parity``). It is a reference, not a fast path: imperative, one object per
+The tutorial's design (``Actor``, ``Critic``, ``ReplayBuffer`` and its prioritized and
+n-step upgrades, ``OUNoise``, ``DDPG`` with ``update()``, and a training loop) driven by
+the same ``Config`` and the same semantics switches as the JAX package, so that the two
+can be compared number for number (``ddpg_jax.parity``). It is a reference, not a fast path: imperative, one object per
 idea, every step visible.
 
 Only ``config`` is imported from the package here; ``torch_ref.convert`` (weights and
@@ -26,7 +26,13 @@ if int(torch.__version__.split(".")[0]) < 2:  # pragma: no cover
 from ddpg_jax.torch_ref.ddpg import DDPG  # noqa: E402
 from ddpg_jax.torch_ref.networks import Actor, Critic  # noqa: E402
 from ddpg_jax.torch_ref.noise import GaussianNoise, OUNoise, make_noise  # noqa: E402
-from ddpg_jax.torch_ref.replay import Batch, ReplayBuffer  # noqa: E402
+from ddpg_jax.torch_ref.replay import (  # noqa: E402
+    Batch,
+    NStepReplayBuffer,
+    PrioritizedReplayBuffer,
+    ReplayBuffer,
+    make_replay_buffer,
+)
 from ddpg_jax.torch_ref.train import (  # noqa: E402
     Draws,
     TorchDraws,
@@ -37,6 +43,6 @@ from ddpg_jax.torch_ref.train import (  # noqa: E402
 )
 
 __all__ = [
-    "DDPG", "Actor", "Batch", "Critic", "Draws", "GaussianNoise", "OUNoise", "ReplayBuffer",
-    "TorchDraws", "TrainResult", "benchmark_steps_per_second", "make_noise", "scale_action", "train",
+    "DDPG", "Actor", "Batch", "Critic", "Draws", "GaussianNoise", "NStepReplayBuffer", "OUNoise",
+    "PrioritizedReplayBuffer", "ReplayBuffer", "TorchDraws", "make_replay_buffer", "TrainResult", "benchmark_steps_per_second", "make_noise", "scale_action", "train",
 ]

@@ -3,8 +3,10 @@
 One environment step at a time: pick ``clip(μ(s) + noise, -1, 1)`` (or a uniform
 action during ``warmup_steps``), scale it to the environment's ``action_space``, step,
 store the unscaled action, and update once the buffer holds ``learning_starts``
-transitions. ``done`` is ``terminated``, or the tutorial's ``terminated or truncated``
-when ``bootstrap_on_truncation`` is off. The noise is reset at every episode start, and
+ready items (``DDPG.learn``: with prioritized replay, weighted, and followed by the
+priority update). ``done`` is ``terminated``, or the tutorial's ``terminated or
+truncated`` when ``bootstrap_on_truncation`` is off; n-step windows end at every
+episode end. The noise is reset at every episode start, and
 only the first ``env.reset`` is seeded.
 
 Every random number comes from a ``Draws`` source: by default a ``torch.Generator``
@@ -32,8 +34,9 @@ class Draws(Protocol):
         environment steps: N(0, 1) for the noise, U[-1, 1) for a warm-up action."""
         ...
 
-    def indices(self, step: int, size: int, batch_size: int) -> torch.Tensor:
-        """``[batch_size]`` buffer slots, uniform in ``[0, size)``, for the update at ``step``."""
+    def indices(self, step: int, buffer, batch_size: int) -> torch.Tensor:
+        """``[batch_size]`` slots of ``buffer`` (ready items, drawn as the buffer draws:
+        uniform, or stratified by priority) for the update at ``step``."""
         ...
 
 
@@ -51,8 +54,8 @@ class TorchDraws:
         uniform = torch.rand(action_dim, generator=self.generator, dtype=self.dtype) * 2 - 1
         return normal, uniform
 
-    def indices(self, step: int, size: int, batch_size: int) -> torch.Tensor:
-        return torch.randint(0, size, (batch_size,), generator=self.generator)
+    def indices(self, step: int, buffer, batch_size: int) -> torch.Tensor:
+        return buffer.draw(self.generator, batch_size)
 
 
 class TrainResult(NamedTuple):
@@ -125,10 +128,9 @@ def train(
             episode_return += float(reward)
             # A time limit is not the end of the task: by default, bootstrap through it.
             done = terminated or (truncated and not config.bootstrap_on_truncation)
-            buffer.push(state, a, reward, next_state, done)
-            if len(buffer) >= config.learning_starts:
-                indices = draws.indices(t, len(buffer), config.batch_size)
-                losses = agent.update(buffer.sample(indices))
+            buffer.push(state, a, reward, next_state, done, episode_end=terminated or truncated)
+            if buffer.can_sample(config.learning_starts):
+                losses = agent.learn(draws.indices(t, buffer, config.batch_size))
             if terminated or truncated:
                 episode_returns.append(episode_return)
                 episode_return = 0.0
