@@ -211,9 +211,21 @@ def test_cli_parity_prints_the_table_and_exits_1_on_a_broken_tolerance(small_con
     assert "TOLERANCE BROKEN" in out and "!" in out
 
 
+def test_cli_parity_with_prioritized_n_step_replay(small_config, capsys):
+    argv = ["parity", "--steps", "2", "--config", str(small_config), "--buffer", "prioritized", "--n-step", "3"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "prioritized replay (alpha 0.6, beta0 0.4), 3-step returns" in out
+    for row in ("weights", "priorities p^a", "td_error", "batch discount"):
+        assert f"\n{row} " in out
+    assert "prioritized draws: 0 of 64 slots differ" in out and "updates: ok" in out
+
+
 def test_cli_parity_rejects_bad_arguments(capsys):
     assert cli.main(["parity", "--steps", "0"]) == 2
     assert "steps=0 is invalid" in capsys.readouterr().err
+    assert cli.main(["parity", "--n-step", "0"]) == 2
+    assert "n_step=0 is invalid" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         cli.main(["parity", "--dtype", "float16"])
     assert e.value.code == 2

@@ -1,3 +1,5 @@
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,10 +14,17 @@ def _item(i):
     return {"id": jnp.asarray(i, jnp.int32), "x": jnp.full((2,), float(i), jnp.float32)}
 
 
+@functools.cache
+def _compiled(capacity: int):
+    """One buffer and its jitted functions per capacity, shared by the examples (so each
+    capacity compiles once)."""
+    buf = make_ring_buffer(capacity)
+    return buf, jax.jit(buf.add, donate_argnums=0), jax.jit(buf.sample, static_argnums=2)
+
+
 @given(capacity=st.integers(1, 12), n_adds=st.integers(1, 40), seed=st.integers(0, 2**16))
 def test_contents_wrap_and_sampling_only_written(capacity, n_adds, seed):
-    buf = make_ring_buffer(capacity)
-    add = jax.jit(buf.add, donate_argnums=0)
+    buf, add, sample_fn = _compiled(capacity)
     state = buf.init(_item(0))
     model = []  # the last `capacity` ids, oldest first
     for i in range(1, n_adds + 1):
@@ -25,7 +34,7 @@ def test_contents_wrap_and_sampling_only_written(capacity, n_adds, seed):
     assert int(state.insert_pos) == n_adds % capacity
     filled = np.asarray(state.data["id"])[: int(state.size)]
     assert sorted(filled.tolist()) == model  # exactly the newest items, wrapped in place
-    sample = jax.jit(buf.sample, static_argnums=2)(jax.random.PRNGKey(seed), state, 64)
+    sample = sample_fn(jax.random.PRNGKey(seed), state, 64)
     ids = np.asarray(sample.experience["id"])
     assert set(ids.tolist()) <= set(model)  # never an unwritten (id 0) or overwritten slot
     np.testing.assert_array_equal(np.asarray(sample.experience["x"])[:, 0], ids)

@@ -21,6 +21,7 @@ without the priority feedback::
 
     python experiments/parity/per_drift.py --hidden 64 64 --n-step 3 --buffer-size 700
     python experiments/parity/per_drift.py --hidden 256 256 --n-step 3 --json per_drift.json
+    python experiments/parity/per_drift.py --hidden 256 256 --n-step 3 --run 2000
 """
 
 from __future__ import annotations
@@ -47,11 +48,17 @@ def main() -> None:
     parser.add_argument("--buffer-size", type=int, default=100_000)
     parser.add_argument("--updates", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--run", type=int, default=0, metavar="ENV_STEPS",
+                        help="instead: a float64 training run of this many steps, per-episode "
+                             "returns of JAX, torch and torch started one ulp away, all on the "
+                             "draws the JAX run recorded")
     parser.add_argument("--json", default=None, help="also write the table to this JSON file")
     args = parser.parse_args()
     torch.set_num_threads(1)
     config = Config(hidden_sizes=tuple(args.hidden), seed=args.seed, buffer=args.buffer,
                     n_step=args.n_step, buffer_size=args.buffer_size)
+    if args.run:
+        return training_run(config, args.run, args.json)
     marks = sorted({m for m in (1, 10, 50, 100, 250, 500, args.updates) if m <= args.updates})
     data = parity.collect_transitions(config, max(1000, config.batch_size), config.seed)
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
@@ -60,15 +67,13 @@ def main() -> None:
     initial = jax.tree.map(np.array, jax.jit(agent.init)(jax.random.PRNGKey(config.seed)))
     base_key = jax.random.PRNGKey(config.seed + 1)
 
-    def run_torch(dtype, nudge: bool = False, follow: list | None = None):
+    def run_torch(dtype, nudged: bool = False, follow: list | None = None):
         """Updates a torch reference; returns its states at the marks, the slots it used,
         and how many slots its own draw put elsewhere than ``follow`` (which it uses)."""
         ref = torch_ref.DDPG(config, obs_dim, act_dim, dtype)
         convert.load_agent_state(ref, initial)
-        if nudge:
-            with torch.no_grad():
-                w = ref.critic.fc1.weight
-                w[0, 0] = torch.nextafter(w[0, 0], torch.tensor(np.inf, dtype=dtype))
+        if nudged:
+            nudge(ref)
         buffer = ref.replay_buffer
         for i in range(len(data["reward"])):
             buffer.push(data["obs"][i], data["action"][i], data["reward"][i], data["next_obs"][i],
@@ -100,7 +105,7 @@ def main() -> None:
         return max(parity.difference(a[n], b[n])[1] for n in a if n != "updates")
 
     t64, slots, _ = run_torch(torch.float64)
-    nudged, _, nudged_moved = run_torch(torch.float64, nudge=True, follow=slots)
+    nudged, _, nudged_moved = run_torch(torch.float64, nudged=True, follow=slots)
     t32, _, t32_moved = run_torch(torch.float32, follow=slots)
     columns = {
         "torch64 vs torch64+1ulp": {m: worst(nudged[m], t64[m]) for m in marks},
@@ -133,6 +138,43 @@ def main() -> None:
                        "columns": {c: {str(m): v for m, v in col.items()} for c, col in columns.items()},
                        "slots_moved": moved, "draws": args.updates * config.batch_size},
                       f, indent=2)
+
+
+def nudge(ref) -> None:
+    """Moves the torch critic's first weight to the next float."""
+    with torch.no_grad():
+        w = ref.critic.fc1.weight
+        w[0, 0] = torch.nextafter(w[0, 0], torch.tensor(np.inf, dtype=w.dtype))
+
+
+def training_run(config: Config, steps: int, json_path: str | None) -> None:
+    """Per-episode returns of a float64 training run: JAX, torch, and torch one ulp away."""
+    torch.set_num_threads(1)
+    with jax.enable_x64(True):
+        spec, initial, _, jax_returns, recorded = parity._run_jax_recorded(config, steps, jax.numpy.float64)
+        runs = {}
+        for name, nudged in (("torch", False), ("torch+1ulp", True)):
+            ref = torch_ref.DDPG(config, spec.obs_dim, spec.act_dim, torch.float64)
+            convert.load_agent_state(ref, initial)
+            if nudged:
+                nudge(ref)
+            draws = parity._ReplayedDraws(recorded, torch.float64)
+            runs[name] = torch_ref.train(config, steps=steps, dtype=torch.float64, agent=ref,
+                                         draws=draws).episode_returns
+    print(f"hidden {config.hidden_sizes}, {parity._describe(config)}, float64 training run of {steps} steps; "
+          "rel = |a - torch| / |torch| per episode")
+    print(f"{'episode':>7}  {'jax':>12}  {'torch':>12}  {'torch+1ulp':>12}  {'rel jax':>9}  {'rel +1ulp':>9}")
+    rows = []
+    for i, (j, t, u) in enumerate(zip(jax_returns, runs["torch"], runs["torch+1ulp"], strict=True)):
+        rows.append({"episode": i + 1, "jax": j, "torch": t, "torch+1ulp": u,
+                     "rel_jax": abs(j - t) / abs(t), "rel_1ulp": abs(u - t) / abs(t)})
+        r = rows[-1]
+        print(f"{i + 1:>7}  {j:12.4f}  {t:12.4f}  {u:12.4f}  {r['rel_jax']:9.2e}  {r['rel_1ulp']:9.2e}")
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump({"config": {"hidden_sizes": list(config.hidden_sizes), "buffer": config.buffer,
+                                  "n_step": config.n_step, "seed": config.seed, "steps": steps},
+                       "episodes": rows}, f, indent=2)
 
 
 if __name__ == "__main__":
