@@ -66,9 +66,21 @@ def _env():
     return env
 
 
+# The CLI with SIGINT and SIGTERM as in a terminal. A shell starts background jobs
+# (``cmd &``, ``nohup``) with SIGINT ignored and children inherit that; the training loop
+# rightly leaves an ignored signal ignored, so the tests' SIGINT would do nothing.
+_CLI = (
+    "import signal, sys\n"
+    "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+    "signal.signal(signal.SIGTERM, signal.SIG_DFL)\n"
+    "from ddpg_jax.cli import main\n"
+    "sys.exit(main(sys.argv[1:]))\n"
+)
+
+
 def _cli(*args, **kw):
     return subprocess.Popen(
-        [sys.executable, "-m", "ddpg_jax.cli", *args], env=_env(), cwd=ROOT,
+        [sys.executable, "-c", _CLI, *args], env=_env(), cwd=ROOT,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
     )
 
@@ -78,7 +90,7 @@ def _wait_for_checkpoint(run_dir: Path, step: int, proc, timeout=120.0) -> None:
     while not any(s >= step for s, _ in list_checkpoints(run_dir / "checkpoints")):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no checkpoint appeared"
-        time.sleep(0.02)
+        time.sleep(0.005)
 
 
 def _arrays(path: Path) -> dict[str, np.ndarray]:
@@ -156,9 +168,12 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
     header = read_header(list_checkpoints(ckpt_dir)[-1][1])
     assert header["extra"]["loop"]["ep_len"] == 100  # stopped mid-episode
 
-    proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
+    # A far end for the run to be interrupted: on an idle machine 300 steps of these small
+    # networks take well under 0.1 s, so with TOTAL the run could end before the signal.
+    # The later resumes set TOTAL again (total_steps may change on resume).
+    proc = _cli("train", "--resume", str(run_dir), "--total-steps", "100000", "--no-progress")
     _wait_for_checkpoint(run_dir, 900, proc)
-    time.sleep(rng.uniform(0.0, 0.05))  # short: the run must not reach its end first
+    time.sleep(rng.uniform(0.0, 0.01))  # short: the stop must come before TOTAL
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
@@ -167,7 +182,7 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
     assert 900 <= step < TOTAL
     assert list_checkpoints(ckpt_dir)[-1][0] == step  # saved where it stopped
 
-    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
     first = proc.stderr.readline()  # printed once the signal handlers are in place
     assert f"from step-{step:010d}.npz (step {step})" in first, first
     proc.send_signal(signal.SIGINT)
@@ -177,7 +192,7 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
     assert "Traceback" not in err
     _whole(ckpt_dir)
 
-    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert_same_run(reference, run_dir)
@@ -222,10 +237,12 @@ def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_pat
     assert tmp.name.startswith(f"step-{2 * K:010d}.npz.")
     load_run(run_dir)  # the previous checkpoint is whole
 
-    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    # Far ends for the runs to be stopped, so that none can finish first (see the SIGINT
+    # test); the last resume runs to TOTAL.
+    proc = _cli("train", "--resume", str(run_dir), "--total-steps", "100000", "--no-progress")
     _wait_for_checkpoint(run_dir, 2 * K, proc)
     assert not list(ckpt_dir.glob("*.tmp"))  # the resume cleaned up
-    time.sleep(rng.uniform(0.0, 0.05))
+    time.sleep(rng.uniform(0.0, 0.01))
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
@@ -234,13 +251,13 @@ def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_pat
     assert list_checkpoints(ckpt_dir)[-1][0] == step
     assert step < 3 * K, "too late for the SIGKILL stage"
 
-    proc = _cli("train", "--resume", str(run_dir), "--no-progress")
+    proc = _cli("train", "--resume", str(run_dir), "--total-steps", "100000", "--no-progress")
     _wait_for_checkpoint(run_dir, (step // K + 1) * K, proc)
-    time.sleep(rng.uniform(0.0, 0.05))
+    time.sleep(rng.uniform(0.0, 0.01))
     proc.kill()
     proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGKILL
-    assert list_checkpoints(ckpt_dir)[-1][0] >= (step // K + 1) * K
+    assert (step // K + 1) * K <= list_checkpoints(ckpt_dir)[-1][0] < TOTAL
     _whole(ckpt_dir)
 
     train(CONFIG, run_dir, resume=True, quiet=True, progress=False)
