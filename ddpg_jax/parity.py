@@ -237,10 +237,10 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
     stratification uniforms, and the two draws must agree (``slot_mismatches``). Then
     both weigh, update, and (prioritized) set the new priorities. With prioritized
     replay, both first set every item's priority from their own TD errors under the
-    initial networks (compared at stage 0), so that the first update is already weighted. Compared: the outputs
-    on a probe set, the losses, TD targets and TD errors, the batch's n-step returns and
-    bootstrap factors, the importance weights, every parameter, target and Adam moment,
-    and all ``p^α`` after the priority update.
+    initial networks (compared at stage 0), so that the first update is already
+    weighted. Compared: the outputs on a probe set, the losses, TD targets and TD
+    errors, the batch's n-step returns and bootstrap factors, the importance weights,
+    every parameter, target and Adam moment, and all ``p^α`` after the priority update.
 
     Args:
       config: the run's config (sizes, learning rates, γ, τ, batch size, replay, seed).
@@ -266,21 +266,18 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
         if int(buffer.num_ready(buffer_state)) != ref.replay_buffer.num_ready():
             raise ParityError(f"ready items: {int(buffer.num_ready(buffer_state))} (JAX) vs "
                               f"{ref.replay_buffer.num_ready()} (torch)")
-        leaves = None
         if buffer.prioritized:
-            leaves = make_sum_tree(buffer.capacity, dtype=jdtype).leaves
             buffer_state, jax_td, torch_td = _prime_priorities(config, ts, jax_state, buffer_state, ref)
 
         @jax.jit
         def learn(key, agent_state: AgentState, buffer_state):
             """The train step's update, its TD targets, and the priority update."""
-            sample = buffer.sample(key, buffer_state, config.batch_size, agent_state.step)
-            exp = sample.experience
+            new_state, info, sample, priorities = ts.learn(key, agent_state, buffer_state)
+            exp = sample.experience  # the targets under the networks before the update
             next_q = nets.critic(agent_state.critic_target, exp.next_obs,
                                  nets.actor(agent_state.actor_target, exp.next_obs))
-            agent_state, info, _, priorities = ts.learn(key, agent_state, buffer_state)
             buffer_state = buffer.set_priorities(buffer_state, sample.indices, priorities)
-            return agent_state, buffer_state, info, sample, exp.reward + exp.discount * next_q
+            return new_state, buffer_state, info, sample, exp.reward + exp.discount * next_q
 
         @jax.jit
         def probe(state: AgentState, obs, action):
@@ -300,8 +297,9 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
             with torch.no_grad():
                 record(stage, "actor(s)", actor, ref.actor(t_probe_obs))
                 record(stage, "critic(s, a)", critic, ref.critic(t_probe_obs, t_probe_action)[:, 0])
-            if leaves is not None:
-                record(stage, "priorities p^a", leaves(buffer_state.tree), ref.replay_buffer.powered())
+            if buffer.prioritized:
+                record(stage, "priorities p^a", _powered_priorities(buffer, buffer_state, jdtype),
+                       ref.replay_buffer.powered())
             theirs = flatten_state(convert.agent_state_from_torch(ref))
             for name, value in flatten_state(jax_state).items():
                 record(stage, name, value, theirs[name])
@@ -321,10 +319,10 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
                 u = stratified_uniforms(key, config.batch_size, jdtype)
                 own = ref.replay_buffer.find(torch.from_numpy(np.array(u)))
                 mismatches += int((own != slots).sum())
-            batch = ref.replay_buffer.sample(slots)
             torch_info = ref.learn(slots)
             if k not in (1, steps):
                 continue
+            batch = ref.replay_buffer.sample(slots)  # learn changes priorities only
             gamma_n = ref.gamma if batch.gamma_n is None else batch.gamma_n[:, 0]
             record(k, "batch reward", sample.experience.reward, batch.reward[:, 0])
             record(k, "batch discount", sample.experience.discount, (1 - batch.done[:, 0]) * gamma_n)
@@ -354,7 +352,9 @@ def _prime_priorities(config: Config, ts, agent_state: AgentState, buffer_state,
     """
     torch, _, _ = _torch_ref()
     nets, buffer = ts.agent.networks, ts.buffer
-    slots = torch.nonzero(ref.replay_buffer.ready).flatten()  # the same set as JAX's (checked)
+    # Torch's ready slots; the JAX buffer has as many (checked by the caller), and the
+    # same ones (tests/test_torch_replay.py).
+    slots = torch.nonzero(ref.replay_buffer.ready).flatten()
 
     @jax.jit
     def prime(agent_state: AgentState, buffer_state, slots):
@@ -383,6 +383,12 @@ def prime_torch_priorities(ref, per_eps: float):
         td = (target - ref.critic(batch.state, batch.action))[:, 0]
     buffer.update_priorities(slots, td.abs() + per_eps)
     return td
+
+
+def _powered_priorities(buffer, buffer_state, dtype) -> np.ndarray:
+    """Every slot's ``p^α`` (the sum tree's leaves) of a prioritized JAX buffer."""
+    leaves = make_sum_tree(buffer.capacity, dtype=dtype).leaves  # the buffer's default fanout
+    return np.array(leaves(buffer_state.tree))
 
 
 def _describe(config: Config) -> str:
@@ -489,7 +495,7 @@ def _run_jax_recorded(config: Config, steps: int, dtype):
     env.close()
     final = flatten_state(jax.tree.map(np.array, state.agent))
     if ts.buffer.prioritized:
-        final["priorities p^a"] = np.array(make_sum_tree(ts.buffer.capacity, dtype=dtype).leaves(state.buffer.tree))
+        final["priorities p^a"] = _powered_priorities(ts.buffer, state.buffer, dtype)
     return spec, initial, final, returns, [Draws(*map(np.array, d)) for d in jax.device_get(recorded)]
 
 

@@ -3,8 +3,8 @@
 The tutorial's design (``Actor``, ``Critic``, ``ReplayBuffer`` and its prioritized and
 n-step upgrades, ``OUNoise``, ``DDPG`` with ``update()``, and a training loop) driven by
 the same ``Config`` and the same semantics switches as the JAX package, so that the two
-can be compared number for number (``ddpg_jax.parity``). It is a reference, not a fast path: imperative, one object per
-idea, every step visible.
+can be compared number for number (``ddpg_jax.parity``). It is a reference, not a fast
+path: imperative, one object per idea, every step visible.
 
 Only ``config`` is imported from the package here; ``torch_ref.convert`` (weights and
 Adam states both ways) also knows the JAX agent's state layout. Importing this package
@@ -44,5 +44,6 @@ from ddpg_jax.torch_ref.train import (  # noqa: E402
 
 __all__ = [
     "DDPG", "Actor", "Batch", "Critic", "Draws", "GaussianNoise", "NStepReplayBuffer", "OUNoise",
-    "PrioritizedReplayBuffer", "ReplayBuffer", "TorchDraws", "make_replay_buffer", "TrainResult", "benchmark_steps_per_second", "make_noise", "scale_action", "train",
+    "PrioritizedReplayBuffer", "ReplayBuffer", "TorchDraws", "TrainResult",
+    "benchmark_steps_per_second", "make_noise", "make_replay_buffer", "scale_action", "train",
 ]

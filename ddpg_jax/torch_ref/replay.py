@@ -255,7 +255,7 @@ class PrioritizedReplayBuffer(NStepReplayBuffer):
         slots = torch.searchsorted(torch.cumsum(powered, 0), targets, right=True)
         last_positive = int(torch.nonzero(powered).max())
         slots = torch.where(slots < self.capacity, slots, last_positive)
-        return torch.where(powered[slots.clamp(max=self.capacity - 1)] > 0, slots, last_positive)
+        return torch.where(powered[slots] > 0, slots, last_positive)
 
     def draw(self, generator: torch.Generator, batch_size: int) -> torch.Tensor:
         uniforms = torch.rand(batch_size, generator=generator, dtype=self.priorities.dtype)
