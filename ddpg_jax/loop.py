@@ -53,7 +53,7 @@ from ddpg_jax.envs import (
     env_snapshot,
     make_env,
     restore_env,
-    scale_action,
+    step_env,
 )
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
@@ -524,7 +524,6 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     def elapsed() -> float:
         return time.perf_counter() - t_start
 
-    low, high = spec.action_low, spec.action_high
     start_step = c.step
     first_step_seconds = 0.0
     with RunLog(run_dir) as log, _StopSignals() as signals, contextlib.ExitStack() as stack:
@@ -545,17 +544,15 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
             c.step += 1
             t = c.step
             a = np.asarray(action)
-            next_obs, reward, terminated, truncated, _ = env.step(scale_action(a, low, high))
-            c.ep_return += float(reward)
+            out = step_env(env, spec, a)
+            c.ep_return += out.reward
             c.ep_len += 1
-            done = terminated or truncated
-            if done:
-                if not capturable:
-                    reset_rng = env.unwrapped.np_random.bit_generator.state
-                policy_obs, _ = env.reset()
-            else:
-                policy_obs = next_obs
-            packed = ts.pack(obs, a, reward, next_obs, terminated, truncated, policy_obs)
+            done = out.done
+            if done and not capturable:
+                reset_rng = out.reset_rng
+            policy_obs = out.policy_obs
+            packed = ts.pack(obs, a, out.reward, out.next_obs, out.terminated, out.truncated,
+                             policy_obs)
             state, action, losses = step_fn(state, packed)
             if t == start_step + 1:  # the first call compiles; keep it out of the steady-state rate
                 np.asarray(action)

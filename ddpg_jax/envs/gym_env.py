@@ -72,6 +72,41 @@ def scale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nd
     return (low + (np.asarray(action, np.float64) + 1.0) * 0.5 * (high - low)).astype(np.float32)
 
 
+class EnvStep(NamedTuple):
+    """One environment step as both the host loop and the parity run take it."""
+
+    next_obs: np.ndarray  # [obs_dim], what the step returned (the last one of an episode too)
+    reward: float
+    terminated: bool
+    truncated: bool
+    policy_obs: np.ndarray  # [obs_dim], what the next action is for: next_obs, or the reset's
+    reset_rng: dict[str, Any] | None  # np_random's state just before that reset (None: no reset)
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+def step_env(env: gym.Env, spec: EnvSpec, action: np.ndarray) -> EnvStep:
+    """Scales ``action`` (in [-1, 1]) to the environment's bounds, steps, and resets at an
+    episode end (terminated or truncated), remembering the RNG state the reset began from.
+
+    Args:
+      env: an environment that has been reset.
+      spec: its ``EnvSpec``.
+      action: ``[act_dim]`` in [-1, 1], as the buffer stores it.
+    """
+    next_obs, reward, terminated, truncated, _ = env.step(
+        scale_action(action, spec.action_low, spec.action_high))
+    terminated, truncated = bool(terminated), bool(truncated)
+    if terminated or truncated:
+        reset_rng = env.unwrapped.np_random.bit_generator.state
+        policy_obs, _ = env.reset()
+    else:
+        reset_rng, policy_obs = None, next_obs
+    return EnvStep(next_obs, float(reward), terminated, truncated, policy_obs, reset_rng)
+
+
 def pendulum_angle(obs: np.ndarray) -> np.ndarray:
     """θ in (-π, π] from Pendulum's observation ``[cos θ, sin θ, θ̇]`` (0 is upright)."""
     obs = np.asarray(obs)
