@@ -12,6 +12,7 @@ care how the transition was assembled.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -21,6 +22,7 @@ import optax
 from ddpg_jax.config import Config
 from ddpg_jax.networks import Networks, make_networks
 from ddpg_jax.optim import adam
+from ddpg_jax.replay.base import Batch
 
 
 class AgentState(NamedTuple):
@@ -35,35 +37,31 @@ class AgentState(NamedTuple):
     step: jax.Array  # int32 [], number of updates done
 
 
-class Batch(NamedTuple):
-    """A batch for ``update``. obs/next_obs ``[B, obs_dim]``, action ``[B, act_dim]``
-    (in [-1, 1]), reward ``[B]``, discount ``[B]`` (bootstrap multiplier of ``Q'``)."""
-
-    obs: jax.Array
-    action: jax.Array
-    reward: jax.Array
-    next_obs: jax.Array
-    discount: jax.Array
-
-
 class UpdateInfo(NamedTuple):
-    """What an update reports. Scalars, and ``td_error: [B]`` = ``y - Q(s, a)`` before
-    the critic step (a prioritized buffer turns it into new priorities)."""
+    """What an update reports: the scalar losses and mean Q, the TD targets
+    ``td_target: [B]`` = ``y = r + discount · Q'(s', μ'(s'))`` under the target networks,
+    and ``td_error: [B]`` = ``y - Q(s, a)`` before the critic step (a prioritized buffer
+    turns it into new priorities)."""
 
     critic_loss: jax.Array
     actor_loss: jax.Array
     q_mean: jax.Array
+    td_target: jax.Array
     td_error: jax.Array
 
 
 class Agent(NamedTuple):
     """``init(key) -> AgentState``; ``act(actor_params, obs) -> action in [-1, 1]``;
-    ``update(state, batch, weights) -> (state, UpdateInfo)``."""
+    ``update(key, state, batch, weights) -> (state, UpdateInfo)``. The sizes and dtype
+    are static fields (the train step builds its buffer's example item from them)."""
 
-    init: Any
-    act: Any
-    update: Any
+    init: Callable[[jax.Array], AgentState]
+    act: Callable[[Any, jax.Array], jax.Array]
+    update: Callable[..., tuple[AgentState, UpdateInfo]]
     networks: Networks
+    obs_dim: int
+    act_dim: int
+    dtype: Any
 
 
 def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Agent:
@@ -108,10 +106,12 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     def actor_loss_fn(actor_params, critic_params, obs: jax.Array):
         return -jnp.mean(nets.critic(critic_params, obs, nets.actor(actor_params, obs)))
 
-    def update(state: AgentState, batch: Batch, weights: jax.Array | None = None):
+    def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None):
         """One DDPG update.
 
         Args:
+          key: randomness of the update. DDPG draws none; the key is there so that a
+            variant that does (target policy smoothing, dropout) keeps the signature.
           state: the agent's state.
           batch: a ``Batch`` of B transitions.
           weights: ``[B]`` importance weights of the critic's squared errors (None: ones).
@@ -119,6 +119,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         Returns:
           ``(new_state, UpdateInfo)``.
         """
+        del key
         if weights is None:
             weights = jnp.ones_like(batch.reward)
         next_action = nets.actor(state.actor_target, batch.next_obs)
@@ -146,7 +147,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
             critic_opt=critic_opt,
             step=state.step + 1,
         )
-        info = UpdateInfo(critic_loss, actor_loss, jnp.mean(q), td_error)
+        info = UpdateInfo(critic_loss, actor_loss, jnp.mean(q), target, td_error)
         return new_state, info
 
-    return Agent(init, act, update, nets)
+    return Agent(init, act, update, nets, obs_dim, act_dim, dtype)

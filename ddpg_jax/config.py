@@ -17,6 +17,8 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+from ddpg_jax.replay.base import check_n_step, check_per
+
 NoiseKind = Literal["ou", "gaussian"]
 BufferKind = Literal["uniform", "prioritized"]
 
@@ -251,22 +253,9 @@ def _check_types(cfg: Config) -> None:
 
 
 def _check_replay(cfg: Config) -> None:
-    if not 1 <= cfg.n_step:
-        _fail(cfg, "n_step", "an integer >= 1")
-    if cfg.n_step > cfg.buffer_size:
-        raise ValueError(
-            f"n_step={cfg.n_step!r} is larger than buffer_size={cfg.buffer_size!r}; "
-            "allowed: n_step <= buffer_size"
-        )
-    if not cfg.per_alpha >= 0.0:
-        _fail(cfg, "per_alpha", "a number >= 0")
-    if not 0.0 <= cfg.per_beta0 <= 1.0:
-        _fail(cfg, "per_beta0", "a number in [0, 1]")
-    if not cfg.per_beta_steps >= 1:
-        _fail(cfg, "per_beta_steps", "an integer >= 1")
-    if not cfg.per_eps > 0.0:
-        # A priority of 0 is never drawn again, so its TD error could never be refreshed.
-        _fail(cfg, "per_eps", "a number > 0")
+    # The buffers' own checks, with the config's field names in the messages.
+    check_n_step(cfg.n_step, cfg.buffer_size, capacity_name="buffer_size")
+    check_per(cfg.per_alpha, cfg.per_beta0, cfg.per_beta_steps, cfg.per_eps, prefix="per_")
 
 
 def _positive(cfg: Config, *names: str) -> None:

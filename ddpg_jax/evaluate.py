@@ -93,14 +93,6 @@ def convergence_step(
     return None  # unreachable: the best evaluation meets its own threshold
 
 
-def first_step_at_or_above(steps: Sequence[int], returns: Sequence[float], level: float) -> int | None:
-    """The step of the first evaluation with return >= ``level`` (None if never)."""
-    for s, r in zip(steps, returns):
-        if r >= level:
-            return int(s)
-    return None
-
-
 def render_video(
     policy: Policy, env_id: str, path: str | Path, seed: int = 0, fps: int = 30
 ) -> Path:

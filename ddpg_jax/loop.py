@@ -58,7 +58,7 @@ from ddpg_jax.envs import (
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.runlog import RunLog, rewind
-from ddpg_jax.train_step import HEALTH_FIELDS, TrainState, TrainStep, make_train_step
+from ddpg_jax.train_step import HEALTH_FIELDS, TrainState, TrainStep, make_host_step, train_step_for
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
              "checkpoint.npz", "rewards.png", "timing.json")
@@ -66,6 +66,8 @@ CHECKPOINT_DIR = "checkpoints"
 # Fields a resumed run may change: they decide when to stop and what to keep on disk,
 # never what the run computes.
 RESUME_MUTABLE = ("total_steps", "checkpoint_every", "keep_checkpoints")
+# The StepInfo fields a "train" record logs.
+LOSS_FIELDS = ("critic_loss", "actor_loss", "q_mean")
 
 
 class TrainingInterrupted(Exception):
@@ -432,7 +434,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     check_resources(config, spec)
     run_dir = Path(run_dir or default_run_dir(config))
     ckpt_dir = run_dir / CHECKPOINT_DIR
-    ts = make_train_step(config, spec.obs_dim, spec.act_dim)
+    ts = train_step_for(config, spec.obs_dim, spec.act_dim)
 
     if resume:
         if not run_dir.is_dir():
@@ -457,7 +459,8 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
     if progress is None:
         progress = sys.stderr.isatty() and not quiet
     bar = _Progress(config.total_steps, progress, c.step)
-    step_fn = jax.jit(ts.step, donate_argnums=0)
+    host = make_host_step(ts)
+    step_fn = jax.jit(host.step, donate_argnums=0)
     first_action = jax.jit(ts.first_action, donate_argnums=0)
     act = jax.jit(ts.agent.act)
 
@@ -535,7 +538,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
             env.action_space.seed(config.seed)
             if config.eval_every:
                 run_eval(0)
-            state, action = first_action(state, obs)
+            state, action, _ = first_action(state, obs)
             t_start = time.perf_counter()
         capturable = can_snapshot_mid_episode(env)  # after a reset: before it, state is None
         pending = False  # a checkpoint is due; without a capturable state it waits for a reset
@@ -551,7 +554,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
             if done and not capturable:
                 reset_rng = out.reset_rng
             policy_obs = out.policy_obs
-            packed = ts.pack(obs, a, out.reward, out.next_obs, out.terminated, out.truncated,
+            packed = host.pack(obs, a, out.reward, out.next_obs, out.terminated, out.truncated,
                              policy_obs)
             state, action, losses = step_fn(state, packed)
             if t == start_step + 1:  # the first call compiles; keep it out of the steady-state rate
@@ -566,7 +569,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
                 c.ep_return, c.ep_len = 0.0, 0
             if t % config.log_every == 0:
                 log.write("train", step=t, updates=int(state.agent.step),
-                          **{k: float(v) for k, v in losses._asdict().items()})
+                          **{k: float(getattr(losses, k)) for k in LOSS_FIELDS})
                 check_health(t)
             if config.eval_every and t % config.eval_every == 0:
                 check_health(t)
@@ -641,7 +644,7 @@ def load_run(run_dir: str | Path, checkpoint: str | Path | None = None) -> tuple
         checkpoint = found[-1][1]
     env, spec = make_env(config.env_id)
     env.close()
-    ts = make_train_step(config, spec.obs_dim, spec.act_dim)
+    ts = train_step_for(config, spec.obs_dim, spec.act_dim)
     tree, header = load_checkpoint(checkpoint, _template(ts, spec))
     _same_run(header["config"], config, Path(checkpoint))
     return config, ts, jax.device_put(tree["state"])

@@ -1,13 +1,11 @@
 """Adam whose bias corrections are accurate in float32 (otherwise optax's Adam).
 
 ``optax.adam`` computes the bias corrections ``1 - β^t`` in the parameters' float type.
-In float32, β₂ = 0.999 is stored as 0.99900001, so ``1 - β₂^t`` is 1.3e-5 too small
-for the first hundreds of steps and every Adam step is about 6.5e-6 too large. That is
-harmless for learning, but it is the largest rounding error of a float32 update: with it,
-a float32 run drifts from PyTorch's Adam (which computes the corrections in double) and
-from the float64 result by ~1e-3 within 10-50 updates, while torch's own float32 run
-stays within ~2e-6 of float64. Here ``1 - β^t = -expm1(t · log β)``, with ``log β`` taken
-in double: accurate to ~3e-7 in float32.
+In float32, β₂ = 0.999 is stored as 0.99900001, so ``1 - β₂^t`` is too small for the
+first hundreds of steps and every Adam step slightly too large: the largest rounding
+error of a float32 update, and what kept a float32 run from tracking PyTorch's Adam
+(which computes the corrections in double; measured in ``experiments/parity/README.md``).
+Here ``1 - β^t = -expm1(t · log β)``, with ``log β`` taken in double.
 
 The state is optax's (``(ScaleByAdamState(count, mu, nu), EmptyState())``), so
 checkpoints and the torch converter treat both alike.

@@ -1,6 +1,9 @@
-"""Statistics across seeds: medians with interquartile bands, and the interquartile mean."""
+"""Statistics across seeds: medians with interquartile bands, the interquartile mean, and
+the first step a learning curve reaches a level."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -18,3 +21,12 @@ def iqm(values) -> float:
     n = v.size
     lo, hi = int(np.floor(0.25 * n)), int(np.ceil(0.75 * n))
     return float(v[lo:hi].mean()) if hi > lo else float(v.mean())
+
+
+def first_step_at_or_above(steps: Sequence[int], returns: Sequence[float], level: float) -> int | None:
+    """The step of the first evaluation with return >= ``level`` (None if never): the
+    "steps to -200" of a learning curve."""
+    for s, r in zip(steps, returns):
+        if r >= level:
+            return int(s)
+    return None

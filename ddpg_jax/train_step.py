@@ -1,35 +1,29 @@
-"""The fused train step: one jitted call per environment step.
+"""The fused train step: one call per environment step, over pytrees, from injected parts.
 
-``step(state, packed) -> (state, next_action, losses)`` adds the transition the
-environment just produced, samples a batch, updates the agent (once the buffer holds
-``learning_starts`` items), and returns the next exploratory action. Both the host loop
-and an on-device loop drive this same function; neither re-implements the algorithm.
+``make_train_step(agent, buffer, noise, config)`` returns ``TrainStep``. Its
+``step(state, transition, policy_obs)`` adds the transition the environment just
+produced, samples a batch and updates the agent (once the buffer holds
+``learning_starts`` ready items), sets the sampled items' priorities (prioritized
+replay), and picks the next exploratory action. The host loop jits it once per run; an
+on-device loop can use it as the body of a ``lax.scan``.
 
-To keep the per-step host overhead small, the step takes one flat float32 vector
-(see ``pack``) instead of a pytree of small arrays, and the caller donates ``state``
-so that the replay buffer is updated in place rather than copied.
-
-The buffer is ``replay.make_buffer(config)``: uniform or prioritized, with n-step
-returns assembled at sample time. The batch's reward, bootstrap ``discount`` and next
-observation come from the buffer's n-step transitions, the critic loss is weighted by
-the sample's importance weights (ones for uniform), and after each update the sampled
-slots get priorities ``|δ| + per_eps`` (a no-op for uniform).
+``make_host_step`` is the host loop's way into it: one flat float vector per call, which
+crosses into a jitted function faster than seven small arrays.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.agent import Agent, AgentState, Batch, make_agent
+from ddpg_jax.agent import Agent, AgentState, UpdateInfo, make_agent
 from ddpg_jax.config import Config
 from ddpg_jax.noise import Noise, make_noise
-from ddpg_jax.replay.buffer import make_buffer
-from ddpg_jax.replay.ring import Transition
-from ddpg_jax.replay.uniform import Buffer
+from ddpg_jax.replay import Buffer, BufferSample, Transition, make_buffer
 
 # What the step watches for non-finite values, in the order of ``TrainState.health``.
 HEALTH_FIELDS = ("critic_loss", "actor_loss", "q_mean", "action")
@@ -49,88 +43,134 @@ class TrainState(NamedTuple):
     health: jax.Array
 
 
-class Losses(NamedTuple):
-    """The last update's scalars (zeros before updates start)."""
+class EnvTransition(NamedTuple):
+    """One environment step as the train step takes it (no batch axis): obs and next_obs
+    ``[obs_dim]``, action ``[act_dim]`` in [-1, 1] (the one the environment got, before
+    scaling), reward ``[]``, terminated and truncated ``[]`` (0 or 1, any dtype)."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+
+
+class StepInfo(NamedTuple):
+    """What one call reports: the last update's scalars (zeros where none ran) and the
+    slots it learned from, ``indices [B]`` int32 (-1 where no update ran)."""
 
     critic_loss: jax.Array
     actor_loss: jax.Array
     q_mean: jax.Array
-
-
-class Draws(NamedTuple):
-    """The random numbers one step used; returned only by a step built with
-    ``record_draws=True`` (the torch reference replays them in the training-run parity).
-
-    ``indices: [B]`` int32, the sampled buffer slots (-1 where no update ran);
-    ``normal: [act_dim]``, the standard normal behind the exploration noise;
-    ``uniform: [act_dim]``, the warm-up action in [-1, 1)."""
-
     indices: jax.Array
-    normal: jax.Array
+
+
+class StepKeys(NamedTuple):
+    """The subkeys of one ``step``: ``carry`` becomes the state's key, ``learn`` samples
+    the batch (and, folded with 1, keys the update), ``act`` picks the next action."""
+
+    carry: jax.Array
+    learn: jax.Array
+    act: jax.Array
+
+
+class ActKeys(NamedTuple):
+    """The subkeys of one action: ``noise`` for the exploration noise, ``uniform`` for
+    the warm-up action."""
+
+    noise: jax.Array
     uniform: jax.Array
 
 
+def step_keys(key: jax.Array) -> StepKeys:
+    """Splits the state's key for one ``step``."""
+    return StepKeys(*jax.random.split(key, 3))
+
+
+def first_action_keys(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Splits the state's key for ``first_action``: ``(carry, act)``."""
+    carry, act = jax.random.split(key)
+    return carry, act
+
+
+def act_keys(key: jax.Array) -> ActKeys:
+    """Splits an ``act`` key into the noise's and the warm-up draw's."""
+    return ActKeys(*jax.random.split(key))
+
+
 class TrainStep(NamedTuple):
-    """``init(key) -> TrainState``; ``first_action(state, obs) -> (state, action)``;
-    ``step(state, packed) -> (state, action, Losses)``; ``pack(...)`` builds ``packed``;
-    ``learn(key, agent_state, buffer_state)`` is the update inside ``step``. With
-    ``record_draws=True``, ``first_action`` and ``step`` also return the step's ``Draws``.
+    """``init(key) -> TrainState``; ``first_action(state, obs) -> (state, action, StepInfo)``;
+    ``step(state, transition, policy_obs) -> (state, action, StepInfo)``; and the parts.
 
-    None of them is jitted: the caller jits (``donate_argnums=0``)."""
+    None of the functions is jitted: the caller jits (donating ``state``)."""
 
-    init: Any
-    first_action: Any
-    step: Any
-    pack: Any
-    learn: Any
+    init: Callable[[jax.Array], TrainState]
+    first_action: Callable[..., tuple[TrainState, jax.Array, StepInfo]]
+    step: Callable[..., tuple[TrainState, jax.Array, StepInfo]]
     agent: Agent
     buffer: Buffer
     noise: Noise
 
 
-def make_train_step(
-    config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32, *, record_draws: bool = False
-) -> TrainStep:
-    """Builds the fused DDPG train step for one environment's sizes.
+def learn(agent: Agent, buffer: Buffer, batch_size: int, per_eps: float, key: jax.Array,
+          agent_state: AgentState, buffer_state: Any) -> tuple[AgentState, UpdateInfo, BufferSample, jax.Array]:
+    """One update on a batch that the buffer samples with ``key``.
+
+    Returns:
+      ``(agent_state, UpdateInfo, BufferSample, priorities [B])``: the new priorities
+      ``|δ| + per_eps`` of the sampled slots, for ``buffer.set_priorities``.
+    """
+    # agent_state.step, the updates done so far, drives the prioritized buffer's β.
+    sample = buffer.sample(key, buffer_state, batch_size, agent_state.step)
+    agent_state, info = agent.update(jax.random.fold_in(key, 1), agent_state, sample.experience,
+                                     sample.weights)
+    return agent_state, info, sample, jnp.abs(info.td_error) + per_eps
+
+
+def stored(transition: EnvTransition, dtype, bootstrap_on_truncation: bool) -> Transition:
+    """The buffer's item for one environment step, in ``dtype``.
+
+    Truncation is a time limit, not an end of the task: the item bootstraps through it
+    (``terminated`` stays 0) unless ``bootstrap_on_truncation`` is off, the tutorial's
+    ``done = terminated or truncated``. ``episode_end`` is set at either: n-step windows
+    stop there.
+    """
+    terminated = jnp.asarray(transition.terminated, dtype)
+    truncated = jnp.asarray(transition.truncated, dtype)
+    stop = terminated if bootstrap_on_truncation else jnp.maximum(terminated, truncated)
+    return Transition(
+        obs=jnp.asarray(transition.obs, dtype),
+        action=jnp.asarray(transition.action, dtype),
+        reward=jnp.asarray(transition.reward, dtype),
+        next_obs=jnp.asarray(transition.next_obs, dtype),
+        terminated=stop,
+        episode_end=jnp.maximum(terminated, truncated),
+    )
+
+
+def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) -> TrainStep:
+    """Builds the fused train step from its parts.
 
     Args:
-      config: the run's config.
-      obs_dim: size of a flat observation.
-      act_dim: size of a flat action.
-      dtype: float dtype of parameters, buffer and noise.
-      record_draws: also return each step's ``Draws`` (for the torch parity run; the
-        default step traces none of it).
+      agent: ``make_agent(...)``; its sizes and dtype fix the buffer's items.
+      buffer: ``replay.make_buffer(...)``, uniform or prioritized.
+      noise: ``noise.make_noise(...)``.
+      config: the run's config; the step reads ``batch_size``, ``learning_starts``,
+        ``warmup_steps``, ``bootstrap_on_truncation`` and ``per_eps``.
     """
-    agent = make_agent(config, obs_dim, act_dim, dtype)
-    buffer = make_buffer(config, dtype)
-    noise = make_noise(config, act_dim)
-    per_eps = config.per_eps
+    dtype = agent.dtype
     batch_size = config.batch_size
     learning_starts = config.learning_starts
     warmup_steps = config.warmup_steps
     bootstrap_on_truncation = config.bootstrap_on_truncation
-
-    # Layout of the packed per-step input vector.
-    o, a = obs_dim, act_dim
-    sl_obs = slice(0, o)
-    sl_action = slice(o, o + a)
-    i_reward = o + a
-    sl_next = slice(o + a + 1, 2 * o + a + 1)
-    i_term = 2 * o + a + 1
-    i_trunc = i_term + 1
-    sl_policy = slice(i_trunc + 1, i_trunc + 1 + o)
-    packed_size = i_trunc + 1 + o
+    per_eps = config.per_eps
+    no_slots = jnp.full((batch_size,), -1, jnp.int32)  # outside the buffer: set_priorities skips it
 
     def init(key: jax.Array) -> TrainState:
         agent_key, run_key = jax.random.split(key)
-        example = Transition(
-            obs=jnp.zeros((obs_dim,), dtype),
-            action=jnp.zeros((act_dim,), dtype),
-            reward=jnp.zeros((), dtype),
-            next_obs=jnp.zeros((obs_dim,), dtype),
-            terminated=jnp.zeros((), dtype),
-            episode_end=jnp.zeros((), dtype),
-        )
+        obs, scalar = jnp.zeros((agent.obs_dim,), dtype), jnp.zeros((), dtype)
+        example = Transition(obs, jnp.zeros((agent.act_dim,), dtype), scalar, obs, scalar, scalar)
         return TrainState(
             agent=agent.init(agent_key),
             buffer=buffer.init(example),
@@ -140,128 +180,110 @@ def make_train_step(
             health=jnp.zeros((len(HEALTH_FIELDS),), jnp.int32),
         )
 
-    def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
-        """Host side: one flat vector for ``step``. ``policy_obs`` is the observation the
-        next action is for (``next_obs``, or the reset observation after an episode end)."""
-        out = np.empty((packed_size,), np.dtype(dtype))
-        out[sl_obs] = obs
-        out[sl_action] = action
-        out[i_reward] = reward
-        out[sl_next] = next_obs
-        out[i_term] = terminated
-        out[i_trunc] = truncated
-        out[sl_policy] = policy_obs
-        return out
-
     def explore(key, actor_params, obs, noise_state, env_steps):
-        noise_key, random_key = jax.random.split(key)
-        eps, noise_state = noise.sample(noise_key, noise_state)
+        keys = act_keys(key)
+        eps, noise_state = noise.sample(keys.noise, noise_state)
         policy = jnp.clip(agent.act(actor_params, obs) + eps, -1.0, 1.0)
-        uniform = jax.random.uniform(random_key, policy.shape, policy.dtype, -1.0, 1.0)
-        action = jnp.where(env_steps < warmup_steps, uniform, policy)
-        if record_draws:
-            # noise.sample's standard normal, drawn again from the same key.
-            normal = jax.random.normal(noise_key, eps.shape, eps.dtype)
-            return action, noise_state, (normal, uniform)
-        return action, noise_state, None
+        uniform = jax.random.uniform(keys.uniform, policy.shape, policy.dtype, -1.0, 1.0)
+        return jnp.where(env_steps < warmup_steps, uniform, policy), noise_state
 
     def first_action(state: TrainState, obs: jax.Array):
         """The action for the first observation of the run (nothing to add or learn yet)."""
-        key, act_key = jax.random.split(state.key)
+        key, act_key = first_action_keys(state.key)
         noise_state = noise.reset(state.noise)
-        action, noise_state, drawn = explore(
-            act_key, state.agent.actor_params, jnp.asarray(obs, dtype), noise_state, state.env_steps
-        )
-        state = state._replace(noise=noise_state, key=key)
-        if record_draws:
-            return state, action, Draws(jnp.full((batch_size,), -1, jnp.int32), *drawn)
-        return state, action
-
-    def learn(key, agent_state: AgentState, buffer_state):
-        """One update on a batch the buffer samples with ``key``.
-
-        Returns:
-          ``(agent_state, UpdateInfo, BufferSample, priorities [B])``: the new priorities
-          ``|δ| + per_eps`` of the sampled slots, for ``buffer.set_priorities`` (the
-          step sets them; the parity checks call this directly).
-        """
-        # step = updates done so far: it drives the prioritized buffer's β schedule.
-        sample = buffer.sample(key, buffer_state, batch_size, agent_state.step)
-        exp = sample.experience
-        batch = Batch(
-            obs=exp.obs,
-            action=exp.action,
-            reward=exp.reward,
-            next_obs=exp.next_obs,
-            discount=exp.discount,
-        )
-        agent_state, info = agent.update(agent_state, batch, sample.weights)
-        return agent_state, info, sample, jnp.abs(info.td_error) + per_eps
+        action, noise_state = explore(act_key, state.agent.actor_params, jnp.asarray(obs, dtype),
+                                      noise_state, state.env_steps)
+        zero = jnp.zeros((), dtype)
+        return state._replace(noise=noise_state, key=key), action, StepInfo(zero, zero, zero, no_slots)
 
     def update_branch(key, agent_state: AgentState, buffer_state):
-        agent_state, info, sample, priorities = learn(key, agent_state, buffer_state)
-        losses = Losses(info.critic_loss, info.actor_loss, info.q_mean)
-        return agent_state, losses, sample.indices, priorities
+        agent_state, info, sample, priorities = learn(agent, buffer, batch_size, per_eps, key,
+                                                      agent_state, buffer_state)
+        step_info = StepInfo(info.critic_loss, info.actor_loss, info.q_mean, sample.indices)
+        return agent_state, step_info, priorities
 
     def skip(key, agent_state: AgentState, buffer_state):
         zero = jnp.zeros((), dtype)
-        # Index -1 is outside the buffer: set_priorities skips it.
-        no_slots = jnp.full((batch_size,), -1, jnp.int32)
-        return agent_state, Losses(zero, zero, zero), no_slots, jnp.zeros((batch_size,), dtype)
+        return agent_state, StepInfo(zero, zero, zero, no_slots), jnp.zeros((batch_size,), dtype)
 
-    def step(state: TrainState, packed: jax.Array):
+    def step(state: TrainState, transition: EnvTransition, policy_obs: jax.Array):
         """Adds one transition, learns from a batch, and picks the next action.
 
         Args:
           state: the run's state (donate it).
-          packed: ``[2 * obs_dim + act_dim + 3 + obs_dim]`` from ``pack``.
+          transition: the environment step just taken.
+          policy_obs: ``[obs_dim]``, what the next action is for: ``next_obs``, or the
+            reset observation after an episode end.
 
         Returns:
-          ``(new_state, action: [act_dim] in [-1, 1], Losses)``.
+          ``(new_state, action: [act_dim] in [-1, 1], StepInfo)``.
         """
-        packed = packed.astype(dtype)
-        terminated = packed[i_term]
-        truncated = packed[i_trunc]
-        # Truncation is a time limit, not an end of the task: bootstrap through it
-        # unless the config asks for the tutorial's done = terminated or truncated.
-        stop = terminated if bootstrap_on_truncation else jnp.maximum(terminated, truncated)
-        transition = Transition(
-            obs=packed[sl_obs],
-            action=packed[sl_action],
-            reward=packed[i_reward],
-            next_obs=packed[sl_next],
-            terminated=stop,
-            episode_end=jnp.maximum(terminated, truncated),  # n-step windows stop here
-        )
-        buffer_state = buffer.add(state.buffer, transition)
+        item = stored(transition, dtype, bootstrap_on_truncation)
+        buffer_state = buffer.add(state.buffer, item)
         env_steps = state.env_steps + 1
-        key, learn_key, act_key = jax.random.split(state.key, 3)
-
-        agent_state, losses, slots, priorities = jax.lax.cond(
-            buffer.can_sample(buffer_state, learning_starts),
-            update_branch,
-            skip,
-            learn_key,
-            state.agent,
-            buffer_state,
+        keys = step_keys(state.key)
+        agent_state, info, priorities = jax.lax.cond(
+            buffer.can_sample(buffer_state, learning_starts), update_branch, skip,
+            keys.learn, state.agent, buffer_state,
         )
-        # Outside the cond, so that XLA updates the sum tree in place rather than copying
-        # it into both branches.
-        buffer_state = buffer.set_priorities(buffer_state, slots, priorities)
-
-        episode_start = jnp.maximum(terminated, truncated) > 0
+        if buffer.set_priorities is not None:
+            # Outside the cond, so that XLA updates the sum tree in place rather than
+            # copying it into both branches.
+            buffer_state = buffer.set_priorities(buffer_state, info.indices, priorities)
+        episode_start = item.episode_end > 0
         noise_state = jnp.where(episode_start, noise.reset(state.noise), state.noise)
-        action, noise_state, drawn = explore(
-            act_key, agent_state.actor_params, packed[sl_policy], noise_state, env_steps
-        )
+        action, noise_state = explore(keys.act, agent_state.actor_params,
+                                      jnp.asarray(policy_obs, dtype), noise_state, env_steps)
         # One small vector op, so the watch adds a single fusion to the step.
-        finite = jnp.stack([jnp.isfinite(losses.critic_loss), jnp.isfinite(losses.actor_loss),
-                            jnp.isfinite(losses.q_mean), jnp.all(jnp.isfinite(action))])
+        finite = jnp.stack([jnp.isfinite(info.critic_loss), jnp.isfinite(info.actor_loss),
+                            jnp.isfinite(info.q_mean), jnp.all(jnp.isfinite(action))])
         health = jnp.where((state.health == 0) & ~finite, env_steps, state.health)
-        new_state = TrainState(agent_state, buffer_state, noise_state, key, env_steps, health)
-        if record_draws:
-            # The slots learn sampled (-1 where no update ran), as the cond returned them.
-            return new_state, action, losses, Draws(slots, *drawn)
-        return new_state, action, losses
+        new_state = TrainState(agent_state, buffer_state, noise_state, keys.carry, env_steps, health)
+        return new_state, action, info
 
-    return TrainStep(init, first_action, step, pack, learn, agent, buffer, noise)
+    return TrainStep(init, first_action, step, agent, buffer, noise)
+
+
+def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> TrainStep:
+    """The train step the config describes: ``make_agent``, ``make_buffer`` and
+    ``make_noise`` of ``config``, for one environment's sizes.
+
+    Args:
+      config: the run's config.
+      obs_dim: size of a flat observation.
+      act_dim: size of a flat action.
+      dtype: float dtype of parameters, buffer and noise (float64 needs ``jax_enable_x64``).
+    """
+    agent = make_agent(config, obs_dim, act_dim, dtype)
+    return make_train_step(agent, make_buffer(config, dtype), make_noise(config, act_dim), config)
+
+
+class HostStep(NamedTuple):
+    """``pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> [P]``
+    on the host, and ``step(state, packed) -> (state, action, StepInfo)`` to jit."""
+
+    pack: Callable[..., np.ndarray]
+    step: Callable[..., tuple[TrainState, jax.Array, StepInfo]]
+
+
+def make_host_step(ts: TrainStep) -> HostStep:
+    """``ts.step`` behind one flat vector, ``[obs, action, reward, next_obs, terminated,
+    truncated, policy_obs]`` in the step's dtype: one argument to transfer per call."""
+    o, a = ts.agent.obs_dim, ts.agent.act_dim
+    bounds = np.cumsum([0, o, a, 1, o, 1, 1, o])
+    np_dtype = np.dtype(ts.agent.dtype)
+
+    def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
+        out = np.empty((bounds[-1],), np_dtype)
+        for value, lo, hi in zip((obs, action, reward, next_obs, terminated, truncated, policy_obs),
+                                 bounds[:-1], bounds[1:]):
+            out[lo:hi] = value
+        return out
+
+    def step(state: TrainState, packed: jax.Array):
+        parts = [packed[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
+        obs, action, reward, next_obs, terminated, truncated, policy_obs = parts
+        transition = EnvTransition(obs, action, reward[0], next_obs, terminated[0], truncated[0])
+        return ts.step(state, transition, policy_obs)
+
+    return HostStep(pack, step)

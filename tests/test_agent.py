@@ -3,8 +3,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddpg_jax.agent import Batch, make_agent
+from ddpg_jax.agent import make_agent
 from ddpg_jax.config import Config
+from ddpg_jax.replay import Batch
+
+KEY = jax.random.PRNGKey(7)  # DDPG's update draws nothing from its key
 
 B1, B2, EPS = 0.9, 0.999, 1e-8
 
@@ -34,7 +37,7 @@ def test_one_update_matches_hand_computed_numpy():
         discount=np.array([0.99, 0.0, 0.99, 0.99], np.float32),
     )
     weights = np.array([1.0, 0.5, 0.25, 2.0], np.float32)
-    new_state, info = jax.jit(agent.update)(state, b, weights)
+    new_state, info = jax.jit(agent.update)(KEY, state, b, weights)
 
     A, C = _np(state.actor_params), _np(state.critic_params)
     At, Ct = _np(state.actor_target), _np(state.critic_target)
@@ -119,11 +122,11 @@ def test_update_eager_equals_jit_and_vmap():
         discount=jnp.full((8,), 0.99, jnp.float32),
     )
     states = jax.jit(jax.vmap(agent.init))(keys)
-    vmapped, vinfo = jax.jit(jax.vmap(agent.update, in_axes=(0, None)))(states, batch)
+    vmapped, vinfo = jax.jit(jax.vmap(agent.update, in_axes=(None, 0, None)))(KEY, states, batch)
     close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)  # noqa: E731
-    eager, einfo = agent.update(agent.init(keys[0]), batch)  # op by op: slow, so once
+    eager, einfo = agent.update(KEY, agent.init(keys[0]), batch)  # op by op: slow, so once
     for i in range(2):
-        jitted, jinfo = jax.jit(agent.update)(agent.init(keys[i]), batch)
+        jitted, jinfo = jax.jit(agent.update)(KEY, agent.init(keys[i]), batch)
         jax.tree.map(close, jitted, jax.tree.map(lambda x, i=i: x[i], vmapped))
         close(jinfo.critic_loss, vinfo.critic_loss[i])
     jax.tree.map(close, eager, jax.tree.map(lambda x: x[0], vmapped))
@@ -138,7 +141,7 @@ def _probe_run(reward_fn, n_updates=1500, seed=0):
         a = jax.random.uniform(key, (64, 1), minval=-1, maxval=1)
         obs = jnp.ones((64, 1))
         batch = Batch(obs, a, reward_fn(a[:, 0]), obs, jnp.zeros(64))  # terminated: no bootstrap
-        state, info = agent.update(state, batch)
+        state, info = agent.update(key, state, batch)
         return state, info.critic_loss
 
     keys = jax.random.split(jax.random.PRNGKey(seed), n_updates)

@@ -29,18 +29,18 @@ from ddpg_jax.checkpoint import (
 from ddpg_jax.config import Config
 from ddpg_jax.envs import env_snapshot, make_env, restore_env
 from ddpg_jax.runlog import RunLog, read_metrics, rewind
-from ddpg_jax.train_step import make_train_step
+from ddpg_jax.train_step import train_step_for
 
 CONFIG = Config(hidden_sizes=(8, 8), buffer_size=64, batch_size=8, learning_starts=8)
 
 
 def _state(config=CONFIG):
-    ts = make_train_step(config, 3, 1)
+    ts = train_step_for(config, 3, 1)
     return ts.init(jax.random.PRNGKey(0))
 
 
 def _template(config=CONFIG):
-    ts = make_train_step(config, 3, 1)
+    ts = train_step_for(config, 3, 1)
     return jax.eval_shape(ts.init, jax.random.PRNGKey(0))
 
 

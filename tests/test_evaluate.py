@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from ddpg_jax.evaluate import convergence_step, evaluate, first_step_at_or_above, render_video
+from ddpg_jax.evaluate import convergence_step, evaluate, render_video
+from ddpg_jax.stats import first_step_at_or_above
 
 
 def _zero(obs):

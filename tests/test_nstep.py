@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from ddpg_jax.replay import nstep
+from ddpg_jax.replay.base import Transition
 from ddpg_jax.replay.prioritized import make_prioritized_buffer
-from ddpg_jax.replay.ring import Transition, make_ring_buffer
 from ddpg_jax.replay.sum_tree import make_sum_tree
 from ddpg_jax.replay.uniform import make_uniform_buffer
 
@@ -97,10 +97,9 @@ def test_windows_match_brute_force(n, count, seed):
     got = assembler(n)(state.data, jnp.asarray(slots), state.insert_pos, state.size)
     ready = []
     for row, s in enumerate(slots):
-        is_ready, ret, disc, nxt, m = brute(data, steps[s], count, n)
+        is_ready, ret, disc, nxt, _ = brute(data, steps[s], count, n)
         ready.append(is_ready)
         # Not-ready windows are never sampled; assembled anyway, they stop at the head.
-        assert int(got.steps[row]) == m
         np.testing.assert_allclose(float(got.reward[row]), ret, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(float(got.discount[row]), disc, rtol=1e-6)
         np.testing.assert_array_equal(np.asarray(got.next_obs[row]), nxt)
@@ -126,8 +125,7 @@ def test_samples_are_ready_items_with_brute_force_targets(kind, n):
     idx = np.asarray(out.indices)
     assert set(idx.tolist()) == ready  # every ready item is drawn, nothing else
     for row in range(0, 4096, 97):
-        _, ret, disc, nxt, m = brute(data, steps[int(idx[row])], count, n)
-        assert int(out.experience.steps[row]) == m
+        _, ret, disc, nxt, _ = brute(data, steps[int(idx[row])], count, n)
         np.testing.assert_allclose(float(out.experience.reward[row]), ret, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(float(out.experience.discount[row]), disc, rtol=1e-6)
         np.testing.assert_array_equal(np.asarray(out.experience.next_obs[row]), nxt)
@@ -175,14 +173,14 @@ def test_n1_equals_the_one_step_path_exactly():
     count = 50
     data = stream(3, count)
     buf, state = fill("uniform", 1, data, count)
-    ring = make_ring_buffer(CAPACITY)
     key = jax.random.PRNGKey(42)
     ours = jax.jit(buf.sample, static_argnums=2)(key, state, 256)
-    plain = jax.jit(ring.sample, static_argnums=2)(key, state, 256)
-    np.testing.assert_array_equal(np.asarray(ours.indices), np.asarray(plain.indices))
-    e, p = ours.experience, plain.experience
+    # The plain one-step draw: uniform slots among the filled ones, the items as stored.
+    plain_idx = np.asarray(jax.random.randint(key, (256,), 0, state.size))
+    np.testing.assert_array_equal(np.asarray(ours.indices), plain_idx)
+    e, p = ours.experience, jax.tree.map(lambda x: np.asarray(x)[plain_idx], state.data)
     for name in ("obs", "action", "reward", "next_obs"):
-        np.testing.assert_array_equal(np.asarray(getattr(e, name)), np.asarray(getattr(p, name)))
+        np.testing.assert_array_equal(np.asarray(getattr(e, name)), getattr(p, name))
     one_step = jax.jit(lambda t: GAMMA * (1.0 - t))(p.terminated)  # what train_step used
     np.testing.assert_array_equal(np.asarray(e.discount), np.asarray(one_step))
     np.testing.assert_array_equal(np.asarray(ours.weights), np.ones(256, np.float32))

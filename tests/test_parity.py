@@ -23,7 +23,8 @@ else:
 
 from ddpg_jax import cli, parity  # noqa: E402
 from ddpg_jax.config import Config  # noqa: E402
-from ddpg_jax.train_step import Draws, make_train_step  # noqa: E402
+from ddpg_jax.parity import Draws  # noqa: E402
+from ddpg_jax.train_step import make_host_step, train_step_for  # noqa: E402
 
 # Random-action Pendulum data with done = terminated or truncated, so that some targets
 # do not bootstrap.
@@ -72,23 +73,26 @@ def test_500_updates(dtype, tolerance):
     assert report.ok
 
 
-def test_record_draws_leaves_the_default_step_alone_and_reports_the_draws():
+def test_recording_step_reports_the_draws_of_the_unchanged_step():
+    """The parity side's wrapper re-derives the step's draws from its key: the same
+    action as the production step, and the action it reports is explained by them."""
     config = Config(hidden_sizes=(8,), batch_size=4, learning_starts=3, buffer_size=16,
                     noise="gaussian", noise_scale=0.3)
-    plain = make_train_step(config, 3, 1)
-    recording = make_train_step(config, 3, 1, record_draws=True)
-    packed = plain.pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
-    init = jax.jit(plain.init)  # the recording step's state is the same
-    a = jax.jit(plain.step)(init(jax.random.PRNGKey(0)), packed)
-    b = jax.jit(recording.step)(init(jax.random.PRNGKey(0)), packed)
-    assert len(a) == 3 and len(b) == 4 and isinstance(b[3], Draws)
+    ts = train_step_for(config, 3, 1)
+    host = make_host_step(ts)
+    first_action, recording = parity.recording_step(ts)
+    packed = host.pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
+    init = jax.jit(ts.init)
+    a = jax.jit(host.step)(init(jax.random.PRNGKey(0)), packed)
+    b = jax.jit(recording)(init(jax.random.PRNGKey(0)), packed)
+    assert len(a) == len(b) == 3 and isinstance(b[2], Draws)
     np.testing.assert_array_equal(a[1], b[1])  # the same action from the same state
 
     state = init(jax.random.PRNGKey(1))
-    state, action, draws = jax.jit(recording.first_action)(state, np.ones(3, np.float32))
-    step, act = jax.jit(recording.step), jax.jit(recording.agent.act)
+    state, action, draws = jax.jit(first_action)(state, np.ones(3, np.float32))
+    step, act = jax.jit(recording), jax.jit(ts.agent.act)
     for t in range(1, 6):
-        state, action, _, draws = step(state, packed)
+        state, action, draws = step(state, packed)
         if t < config.learning_starts:
             assert (draws.indices == -1).all()
         else:
@@ -98,6 +102,17 @@ def test_record_draws_leaves_the_default_step_alone_and_reports_the_draws():
         mu = act(state.agent.actor_params, np.ones(3, np.float32))
         np.testing.assert_allclose(action, np.clip(mu + 0.3 * draws.normal, -1, 1), rtol=1e-6)
         assert ((-1 <= draws.uniform) & (draws.uniform < 1)).all()
+
+
+def test_recorded_uniform_is_the_warm_up_action():
+    config = Config(hidden_sizes=(8,), batch_size=4, learning_starts=3, buffer_size=16, warmup_steps=10)
+    ts = train_step_for(config, 3, 1)
+    first_action, recording = parity.recording_step(ts)
+    packed = make_host_step(ts).pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
+    state, action, draws = jax.jit(first_action)(jax.jit(ts.init)(jax.random.PRNGKey(2)), np.ones(3))
+    np.testing.assert_array_equal(action, draws.uniform)
+    state, action, draws = jax.jit(recording)(state, packed)
+    np.testing.assert_array_equal(action, draws.uniform)
 
 
 def test_training_run_float64_ou_bootstrapping():
@@ -123,7 +138,7 @@ def test_replayed_draws_catch_an_update_the_jax_step_did_not_do():
     from ddpg_jax import torch_ref
 
     recorded = [Draws(np.full(4, -1, np.int32), np.zeros(1), np.zeros(1))] * 3
-    draws = parity._ReplayedDraws(recorded, torch.float32)
+    draws = parity.ReplayedDraws(recorded, torch.float32)
     buffer = torch_ref.ReplayBuffer(10, 1, 1)
     for t in range(5):
         buffer.push([t], [0.0], 0.0, [t], 0.0)

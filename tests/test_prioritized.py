@@ -18,10 +18,10 @@ from scipy import stats
 from ddpg_jax.checkpoint import load_checkpoint, save_checkpoint
 from ddpg_jax.config import Config
 from ddpg_jax.replay import nstep
+from ddpg_jax.replay.base import Transition
 from ddpg_jax.replay.prioritized import beta_schedule, make_prioritized_buffer
-from ddpg_jax.replay.ring import Transition
 from ddpg_jax.replay.sum_tree import make_sum_tree
-from ddpg_jax.train_step import make_train_step
+from ddpg_jax.train_step import make_host_step, train_step_for
 
 DRAWS = 200_000
 BATCH = 128
@@ -186,9 +186,10 @@ def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile(tmp_path):
 
     cfg = Config(buffer="prioritized", n_step=3, buffer_size=300, batch_size=16,
                  learning_starts=20, hidden_sizes=(16, 16), per_beta_steps=100)
-    ts = make_train_step(cfg, 3, 1)
+    base = train_step_for(cfg, 3, 1)
+    ts = make_host_step(base)
     step = jax.jit(ts.step, donate_argnums=0)
-    state = jax.jit(ts.init)(jax.random.PRNGKey(0))  # one compile instead of many eager ops
+    state = jax.jit(base.init)(jax.random.PRNGKey(0))  # one compile instead of many eager ops
     rng = np.random.default_rng(0)
     obs = rng.normal(size=3)
     for t in range(400):  # wraps the 300-slot ring; episodes of 50 steps, some terminated
@@ -215,7 +216,7 @@ def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile(tmp_path):
     # The sum tree, max priority and episode-end flags are checkpointed with the rest:
     # a reloaded state continues exactly as the original does.
     path = save_checkpoint(tmp_path / "ckpt.npz", state, cfg.to_dict())
-    loaded, _ = load_checkpoint(path, jax.eval_shape(ts.init, jax.random.PRNGKey(0)))
+    loaded, _ = load_checkpoint(path, jax.eval_shape(base.init, jax.random.PRNGKey(0)))
     packed = ts.pack(obs, [0.3], -0.5, obs + 1, False, False, obs + 1)
     for _ in range(3):
         state, a1, _ = step(state, packed)

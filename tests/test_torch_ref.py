@@ -21,7 +21,8 @@ from ddpg_jax.config import Config  # noqa: E402
 from ddpg_jax.networks import make_networks  # noqa: E402
 from ddpg_jax.noise import gaussian, ornstein_uhlenbeck  # noqa: E402
 from ddpg_jax.parity import difference, flatten_state  # noqa: E402
-from ddpg_jax.replay.ring import Transition, make_ring_buffer  # noqa: E402
+from ddpg_jax.replay.base import Transition  # noqa: E402
+from ddpg_jax.replay.ring import make_ring_buffer  # noqa: E402
 from ddpg_jax.torch_ref import convert  # noqa: E402
 
 OBS, ACT = 3, 1
@@ -149,7 +150,7 @@ def test_jax_continues_from_a_torch_state():
     state = convert.agent_state_from_torch(agent)
     batch = _batch(128, 10)
     jax_batch = make_jax_batch(batch, config.gamma)
-    new_state, info = jax.jit(make_agent(config, OBS, ACT).update)(state, jax_batch)
+    new_state, info = jax.jit(make_agent(config, OBS, ACT).update)(jax.random.PRNGKey(0), state, jax_batch)
     torch_info = agent.update(batch)
     assert difference(info.critic_loss, torch_info["critic_loss"])[1] <= 1e-5
     theirs = flatten_state(convert.agent_state_from_torch(agent))
@@ -158,7 +159,7 @@ def test_jax_continues_from_a_torch_state():
 
 
 def make_jax_batch(batch, gamma):
-    from ddpg_jax.agent import Batch
+    from ddpg_jax.replay import Batch
 
     return Batch(jnp.asarray(batch.state.numpy()), jnp.asarray(batch.action.numpy()),
                  jnp.asarray(batch.reward[:, 0].numpy()), jnp.asarray(batch.next_state.numpy()),
@@ -220,13 +221,15 @@ def test_noise_matches_jax():
 
 def test_replay_buffer_is_a_ring_like_the_jax_one():
     ring = make_ring_buffer(3)
-    example = Transition(jnp.zeros(OBS), jnp.zeros(ACT), jnp.zeros(()), jnp.zeros(OBS), jnp.zeros(()))
+    example = Transition(jnp.zeros(OBS), jnp.zeros(ACT), jnp.zeros(()), jnp.zeros(OBS), jnp.zeros(()),
+                         jnp.zeros(()))
     jax_state = ring.init(example)
     ref = torch_ref.ReplayBuffer(3, OBS, ACT)
     for i in range(5):
         obs = np.full(OBS, i, np.float32)
         jax_state = ring.add(jax_state, Transition(obs, np.full(ACT, -i, np.float32),
-                                                   np.float32(i), obs + 1, np.float32(i % 2)))
+                                                   np.float32(i), obs + 1, np.float32(i % 2),
+                                                   np.float32(0)))
         ref.push(obs, np.full(ACT, -i), float(i), obs + 1, i % 2)
     assert len(ref) == int(jax_state.size) == 3 and ref.position == int(jax_state.insert_pos) == 2
     batch = ref.sample(torch.tensor([0, 1, 2, 2]))

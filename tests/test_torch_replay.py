@@ -26,8 +26,8 @@ else:
 from ddpg_jax import torch_ref  # noqa: E402
 from ddpg_jax.config import Config  # noqa: E402
 from ddpg_jax.replay import nstep  # noqa: E402
+from ddpg_jax.replay.base import Transition  # noqa: E402
 from ddpg_jax.replay.prioritized import make_prioritized_buffer, stratified_uniforms  # noqa: E402
-from ddpg_jax.replay.ring import Transition  # noqa: E402
 from ddpg_jax.replay.sum_tree import make_sum_tree  # noqa: E402
 from ddpg_jax.replay.uniform import make_uniform_buffer  # noqa: E402
 from ddpg_jax.torch_ref.replay import beta_by_updates  # noqa: E402

@@ -6,29 +6,35 @@ import numpy as np
 import pytest
 
 from ddpg_jax.config import Config
-from ddpg_jax.train_step import make_train_step
+from ddpg_jax.train_step import EnvTransition, make_host_step, train_step_for
 
 SMALL = dict(hidden_sizes=(16, 16), batch_size=8, buffer_size=64, learning_starts=8)
 
 
-def _packed(ts, rng, terminated=0.0, truncated=0.0):
+def _parts(cfg):
+    """The train step and its host adapter."""
+    ts = train_step_for(cfg, 3, 1)
+    return ts, make_host_step(ts)
+
+
+def _packed(host, rng, terminated=0.0, truncated=0.0):
     o = rng.normal(size=3)
-    return ts.pack(o, rng.uniform(-1, 1, 1), rng.normal(), rng.normal(size=3), terminated,
-                   truncated, rng.normal(size=3))
+    return host.pack(o, rng.uniform(-1, 1, 1), rng.normal(), rng.normal(size=3), terminated,
+                     truncated, rng.normal(size=3))
 
 
 def test_no_recompilation_after_first_step(caplog):
     cfg = Config(**{**SMALL, "learning_starts": 4}, warmup_steps=3)
-    ts = make_train_step(cfg, 3, 1)
-    step = jax.jit(ts.step, donate_argnums=0)
+    ts, host = _parts(cfg)
+    step = jax.jit(host.step, donate_argnums=0)
     state = ts.init(jax.random.PRNGKey(0))
     rng = np.random.default_rng(0)
-    state, *_ = step(state, _packed(ts, rng))
+    state, *_ = step(state, _packed(host, rng))
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
         caplog.clear()
         # Warm-up, learning start, episode ends of both kinds, buffer wrap-around.
         for t in range(100):
-            state, action, losses = step(state, _packed(ts, rng, t % 17 == 0, t % 23 == 0))
+            state, action, info = step(state, _packed(host, rng, t % 17 == 0, t % 23 == 0))
         jax.block_until_ready(state)
     compiles = [r.getMessage() for r in caplog.records if "ompil" in r.getMessage()]
     assert compiles == []
@@ -37,46 +43,50 @@ def test_no_recompilation_after_first_step(caplog):
 
 
 def test_buffer_is_donated_not_copied():
-    ts = make_train_step(Config(**SMALL), 3, 1)
-    step = jax.jit(ts.step, donate_argnums=0)
+    ts, host = _parts(Config(**SMALL))
+    step = jax.jit(host.step, donate_argnums=0)
     state = ts.init(jax.random.PRNGKey(0))
     old_obs = state.buffer.data.obs
-    state, *_ = step(state, _packed(ts, np.random.default_rng(0)))
+    state, *_ = step(state, _packed(host, np.random.default_rng(0)))
     assert old_obs.is_deleted()
 
 
 @pytest.mark.parametrize("bootstrap", [True, False])
 def test_truncation_switch_sets_stored_flag(bootstrap):
-    ts = make_train_step(Config(**SMALL, bootstrap_on_truncation=bootstrap), 3, 1)
-    step = jax.jit(ts.step)
+    ts, host = _parts(Config(**SMALL, bootstrap_on_truncation=bootstrap))
+    step = jax.jit(host.step)
     rng = np.random.default_rng(0)
     state = ts.init(jax.random.PRNGKey(0))
-    state, *_ = step(state, _packed(ts, rng, terminated=0.0, truncated=1.0))
-    state, *_ = step(state, _packed(ts, rng, terminated=1.0, truncated=0.0))
-    state, *_ = step(state, _packed(ts, rng, terminated=0.0, truncated=0.0))
+    state, *_ = step(state, _packed(host, rng, terminated=0.0, truncated=1.0))
+    state, *_ = step(state, _packed(host, rng, terminated=1.0, truncated=0.0))
+    state, *_ = step(state, _packed(host, rng, terminated=0.0, truncated=0.0))
     stored = np.asarray(state.buffer.data.terminated[:3])
     np.testing.assert_array_equal(stored, [0.0 if bootstrap else 1.0, 1.0, 0.0])
 
 
 def test_updates_start_at_learning_starts():
-    ts = make_train_step(Config(**{**SMALL, "learning_starts": 10}), 3, 1)
-    step = jax.jit(ts.step)
+    ts, host = _parts(Config(**{**SMALL, "learning_starts": 10}))
+    step = jax.jit(host.step)
     rng = np.random.default_rng(0)
     state = ts.init(jax.random.PRNGKey(0))
-    counts = []
+    counts, slots = [], []
     for _ in range(12):
-        state, _, losses = step(state, _packed(ts, rng))
+        state, _, info = step(state, _packed(host, rng))
         counts.append(int(state.agent.step))
+        slots.append(np.asarray(info.indices))
     assert counts == [0] * 9 + [1, 2, 3]
-    assert float(losses.critic_loss) > 0
+    assert float(info.critic_loss) > 0
+    # StepInfo names the slots of each update (-1 where none ran), all written ones.
+    assert all((s == -1).all() for s in slots[:9])
+    assert all(((0 <= s) & (s < t + 10)).all() for t, s in enumerate(slots[9:]))
 
 
 def test_noise_resets_at_episode_start():
-    ts = make_train_step(Config(**SMALL), 3, 1)
-    step = jax.jit(ts.step)
+    ts, host = _parts(Config(**SMALL))
+    step = jax.jit(host.step)
     rng = np.random.default_rng(0)
-    packed_end = _packed(ts, rng, truncated=1.0)
-    packed_mid = _packed(ts, rng)
+    packed_end = _packed(host, rng, truncated=1.0)
+    packed_mid = _packed(host, rng)
     state = ts.init(jax.random.PRNGKey(0))
     far = state._replace(noise=jnp.full_like(state.noise, 5.0))
     # At an episode end the next action uses freshly reset noise: history is forgotten.
@@ -90,11 +100,10 @@ def test_noise_resets_at_episode_start():
 
 def test_warmup_actions_are_uniform_then_policy():
     cfg = Config(**{**SMALL, "learning_starts": 64}, warmup_steps=400, noise="gaussian", noise_scale=1e-6)
-    ts = make_train_step(cfg, 3, 1)
-    step = jax.jit(ts.step)
+    ts, host = _parts(cfg)
+    step = jax.jit(host.step)
     state = ts.init(jax.random.PRNGKey(0))
-    rng = np.random.default_rng(0)
-    fixed = ts.pack(np.zeros(3), np.zeros(1), 0.0, np.zeros(3), 0.0, 0.0, np.ones(3))
+    fixed = host.pack(np.zeros(3), np.zeros(1), 0.0, np.zeros(3), 0.0, 0.0, np.ones(3))
     actions = []
     for _ in range(420):
         state, a, _ = step(state, fixed)
@@ -104,4 +113,54 @@ def test_warmup_actions_are_uniform_then_policy():
     assert warm.std() == pytest.approx(1 / np.sqrt(3), rel=0.1)  # U(-1, 1)
     policy = ts.agent.act(state.agent.actor_params, jnp.ones(3))
     np.testing.assert_allclose(actions[-1], np.clip(policy, -1, 1)[0], atol=1e-5)
-    del rng
+
+
+def _transitions(rng, count):
+    """``count`` random environment steps as a stacked ``EnvTransition`` and policy obs."""
+    ends = rng.random(count) < 0.1
+    return EnvTransition(
+        obs=rng.normal(size=(count, 3)).astype(np.float32),
+        action=rng.uniform(-1, 1, (count, 1)).astype(np.float32),
+        reward=rng.normal(size=count).astype(np.float32),
+        next_obs=rng.normal(size=(count, 3)).astype(np.float32),
+        terminated=(ends & (rng.random(count) < 0.5)).astype(np.float32),
+        truncated=ends.astype(np.float32),
+    ), rng.normal(size=(count, 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize("buffer", ["uniform", "prioritized"])
+def test_pytree_step_equals_host_step_and_scans(buffer):
+    """The pytree step, the flat host adapter and a lax.scan over the pytree step give
+    the same states and actions, bit for bit: the host adapter only moves bytes, and
+    the step can be a scan body."""
+    ts, host = _parts(Config(**SMALL, buffer=buffer, n_step=2))
+    rng = np.random.default_rng(3)
+    xs, policy = _transitions(rng, 30)
+    state0 = jax.jit(ts.init)(jax.random.PRNGKey(1))
+    tree_step, flat_step = jax.jit(ts.step), jax.jit(host.step)
+    a, b = state0, state0
+    for t in range(30):
+        x = jax.tree.map(lambda leaf, t=t: leaf[t], xs)
+        a, action_a, info_a = tree_step(a, x, policy[t])
+        b, action_b, info_b = flat_step(b, host.pack(*x, policy[t]))
+        np.testing.assert_array_equal(action_a, action_b)
+        np.testing.assert_array_equal(info_a.indices, info_b.indices)
+    jax.tree.map(np.testing.assert_array_equal, a, b)
+
+    def body(state, inputs):
+        state, action, info = ts.step(state, *inputs)
+        return state, action
+
+    scanned, actions = jax.jit(lambda s: jax.lax.scan(body, s, (xs, policy)))(state0)
+    np.testing.assert_array_equal(actions[-1], action_a)
+    jax.tree.map(np.testing.assert_array_equal, scanned, a)
+    assert int(a.agent.step) > 0
+
+
+def test_first_action_and_step_return_the_same_types():
+    ts, host = _parts(Config(**SMALL))
+    state = jax.jit(ts.init)(jax.random.PRNGKey(0))
+    state, action, first = jax.jit(ts.first_action)(state, np.ones(3, np.float32))
+    _, action2, info = jax.jit(host.step)(state, _packed(host, np.random.default_rng(0)))
+    assert type(first) is type(info) and action.shape == action2.shape == (1,)
+    assert (np.asarray(first.indices) == -1).all() and float(first.critic_loss) == 0.0

@@ -6,8 +6,9 @@ from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 
+from ddpg_jax.replay.base import Buffer
 from ddpg_jax.replay.prioritized import make_prioritized_buffer
-from ddpg_jax.replay.uniform import Buffer, make_uniform_buffer
+from ddpg_jax.replay.uniform import make_uniform_buffer
 
 if TYPE_CHECKING:  # config is on the same floor; only its fields are read here
     from ddpg_jax.config import Config

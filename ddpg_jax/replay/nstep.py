@@ -10,14 +10,8 @@ For a sampled slot ``t`` the window is ``t, t+1, ..., t+m-1`` (ring order), wher
 so a terminated episode does not bootstrap, a truncated one bootstraps from its last
 next state, and nothing of the following episode enters the window.
 
-Why at sample time rather than an accumulator that writes n-step items: the buffer
-keeps plain one-step transitions, so every step of every episode is a sample start
-(the last ``n - 1`` steps of an episode get their shorter windows instead of being
-dropped), ``add`` writes exactly one item per environment step (fixed shapes under
-``jit``; a flush at the episode end would have to write up to ``n`` at once), the
-uniform and the prioritized buffer share the same windows, a priority belongs to one
-stored transition, and ``n = 1`` is the one-step path unchanged. The cost is ``B·n``
-extra scalar gathers per batch.
+The windows are assembled at sample time from plain one-step items (why, rather than an
+accumulator that writes n-step items: ``experiments/per_nstep/README.md``).
 
 The newest items: a window that is not complete yet (fewer than ``n`` steps written
 from it, and no episode end among them) would bootstrap from whatever happens to be at
@@ -31,36 +25,17 @@ that holds the oldest data the ring is about to overwrite, can enter a window.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.replay.ring import RingState, Transition
-
-
-class NStepTransition(NamedTuple):
-    """A batch of n-step transitions. obs/next_obs ``[B, obs_dim]``, action
-    ``[B, act_dim]``, reward ``[B]`` (the discounted m-step return), discount ``[B]``
-    (``γ^m (1 - terminated)``), steps ``[B]`` int32 (``m``)."""
-
-    obs: jax.Array
-    action: jax.Array
-    reward: jax.Array
-    next_obs: jax.Array
-    discount: jax.Array
-    steps: jax.Array
+from ddpg_jax.replay.base import Batch, Transition
+from ddpg_jax.replay.ring import RingState
 
 
 def discount_powers(gamma: float, n_step: int) -> np.ndarray:
     """``[γ^0, γ^1, ..., γ^n]`` in float64 (cast once to the data's dtype where used)."""
     return np.asarray([gamma**k for k in range(n_step + 1)], np.float64)
-
-
-def _check(n_step: int) -> None:
-    if not isinstance(n_step, int) or isinstance(n_step, bool) or n_step < 1:
-        raise ValueError(f"n_step={n_step!r} is invalid; allowed: an integer >= 1")
 
 
 def num_incomplete(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int):
@@ -69,7 +44,6 @@ def num_incomplete(data: Transition, insert_pos: jax.Array, size: jax.Array, n_s
     Item ``h - k`` (``h`` the write position, ``k = 1 .. n-1``) has ``k`` steps written
     from it; it is not ready while none of them ends the episode.
     """
-    _check(n_step)
     if n_step == 1:
         return jnp.zeros((), jnp.int32)
     capacity = data.reward.shape[0]
@@ -112,7 +86,6 @@ def newly_ready(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step
       steps are written from it or one of its ``k + 1`` steps ends the episode; it
       became ready now if it was not before this add (the new item never was).
     """
-    _check(n_step)
     capacity = data.reward.shape[0]
     back = jnp.arange(n_step)
     slots = (insert_pos - back) % capacity
@@ -133,7 +106,7 @@ def assemble(
     size: jax.Array,
     n_step: int,
     gamma: float,
-) -> NStepTransition:
+) -> Batch:
     """The n-step transitions that start at ``slots``.
 
     Args:
@@ -146,21 +119,19 @@ def assemble(
       gamma: γ (static).
 
     Returns:
-      ``NStepTransition`` with leaves ``[B, ...]``. For ``n = 1`` it is the stored
-      transition with ``discount = γ (1 - terminated)``, bit for bit.
+      A ``Batch`` with leaves ``[B, ...]``. For ``n = 1`` it is the stored transition
+      with ``discount = γ (1 - terminated)``, bit for bit.
     """
-    _check(n_step)
     powers = jnp.asarray(discount_powers(gamma, n_step), data.reward.dtype)
     obs = data.obs[slots]
     action = data.action[slots]
     if n_step == 1:
-        return NStepTransition(
+        return Batch(
             obs=obs,
             action=action,
             reward=data.reward[slots],
             next_obs=data.next_obs[slots],
             discount=powers[1] * (1.0 - data.terminated[slots]),
-            steps=jnp.ones(slots.shape, jnp.int32),
         )
     capacity = data.reward.shape[0]
     offsets = jnp.arange(n_step)
@@ -173,11 +144,10 @@ def assemble(
     steps = jnp.sum(inside, axis=1).astype(jnp.int32)
     rewards = jnp.where(inside, powers[:n_step] * data.reward[window], 0.0)
     last = (slots + steps - 1) % capacity
-    return NStepTransition(
+    return Batch(
         obs=obs,
         action=action,
         reward=jnp.sum(rewards, axis=1),
         next_obs=data.next_obs[last],
         discount=powers[steps] * (1.0 - data.terminated[last]),
-        steps=steps,
     )

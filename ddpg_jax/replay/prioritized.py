@@ -10,12 +10,9 @@ Item ``i`` is drawn with probability ``P(i) = p_i^α / Σ_k p_k^α``; the sum tr
 with ``N`` the number of stored items, ``j`` over the sampled batch, and ``step`` the
 number of updates done before this sample (``AgentState.step``: β corrects the bias of
 the updates, so it follows their count, whatever ``learning_starts`` or the warm-up).
-Normalising by the batch's largest weight, as the original tutorial and Dopamine do,
-only scales the update down; ``N`` cancels. The buffer-wide
-maximum of the paper's Algorithm 1 would need a min tree too, and once one item sits
-at ``p = ε`` it divides a typical weight by ``(p / ε)^{αβ}``, about 30 for p ≈ 1,
-ε = 1e-6, α = 0.6, β = 0.4: a cut in the critic's learning rate that the batch
-maximum avoids.
+Weights are normalised by the batch's largest weight, as the original tutorial and
+Dopamine do (``N`` cancels), not by the buffer-wide maximum of the paper's Algorithm 1
+(why: ``experiments/per_nstep/README.md``).
 
 New items enter at ``max_priority^α``, the largest priority set so far (1 at the
 start), so each is likely to be replayed soon after it arrives. The train step sets
@@ -32,9 +29,9 @@ import jax
 import jax.numpy as jnp
 
 from ddpg_jax.replay import nstep
-from ddpg_jax.replay.ring import BufferSample, RingState, make_ring_buffer
+from ddpg_jax.replay.base import Buffer, BufferSample, check_n_step, check_per
+from ddpg_jax.replay.ring import RingState, make_ring_buffer
 from ddpg_jax.replay.sum_tree import make_sum_tree
-from ddpg_jax.replay.uniform import Buffer, check_n_step
 
 
 class PrioritizedState(NamedTuple):
@@ -64,16 +61,6 @@ def stratified_uniforms(key: jax.Array, batch_size: int, dtype=jnp.float32) -> j
     return jax.random.uniform(key, (batch_size,), dtype)
 
 
-def check_per(alpha: float, beta0: float, beta_steps: int) -> None:
-    """Raises ``ValueError`` naming the first invalid PER setting."""
-    if not alpha >= 0.0:
-        raise ValueError(f"alpha={alpha!r} is invalid; allowed: a number >= 0")
-    if not 0.0 <= beta0 <= 1.0:
-        raise ValueError(f"beta0={beta0!r} is invalid; allowed: a number in [0, 1]")
-    if not isinstance(beta_steps, int) or isinstance(beta_steps, bool) or beta_steps < 1:
-        raise ValueError(f"beta_steps={beta_steps!r} is invalid; allowed: an integer >= 1")
-
-
 def make_prioritized_buffer(
     capacity: int,
     n_step: int = 1,
@@ -101,7 +88,7 @@ def make_prioritized_buffer(
       ValueError: naming the first invalid argument.
     """
     ring = make_ring_buffer(capacity)
-    check_n_step(capacity, n_step)
+    check_n_step(n_step, capacity)
     check_per(alpha, beta0, beta_steps)
     tree_fns = make_sum_tree(capacity, fanout, dtype)
     beta = beta_schedule(beta0, beta_steps, dtype)
@@ -170,10 +157,9 @@ def make_prioritized_buffer(
         init=init,
         add=add,
         sample=sample,
-        set_priorities=set_priorities,
         can_sample=can_sample,
         num_ready=num_ready,
         capacity=capacity,
         n_step=n_step,
-        prioritized=True,
+        set_priorities=set_priorities,
     )

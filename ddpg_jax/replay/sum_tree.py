@@ -15,11 +15,9 @@ of level ``l + 1``: one contiguous run, so one level of a search is one row gath
 ``tree[offset[l + 1] + q·fanout + arange(fanout)]``. With the default fanout 16 a row
 is 64 bytes, one cache line (levels start at multiples of 16), and a search or an
 update touches ``log_16(capacity)`` rows per item instead of the ``log_2(capacity)``
-scattered pairs of a binary tree: a find plus an update of 128 leaves takes about a
-third of the binary tree's time here at capacities 100 000 and 1 000 000
-(``experiments/bench/replay_speed.py``). ``fanout=2`` is the textbook binary tree; the
-tests run fanouts 2, 3 and 8 besides. The offsets are static Python integers, so the code ports to
-numpy or torch line for line.
+scattered pairs of a binary tree (why 16: ``experiments/per_nstep/README.md``).
+``fanout=2`` is the textbook binary tree. The offsets are static Python integers, so the
+code ports to numpy or torch line for line.
 
 Padding and slots never written hold 0, and ``find`` never returns a leaf of value 0.
 """

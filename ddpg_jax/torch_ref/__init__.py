@@ -6,8 +6,9 @@ the same ``Config`` and the same semantics switches as the JAX package, so that 
 can be compared number for number (``ddpg_jax.parity``). It is a reference, not a fast
 path: imperative, one object per idea, every step visible.
 
-Only ``config`` is imported from the package here; ``torch_ref.convert`` (weights and
-Adam states both ways) also knows the JAX agent's state layout. Importing this package
+Only ``config`` and the environment helpers (``envs``: construction, action scaling,
+the step protocol) are imported from the package here; ``torch_ref.convert`` (weights
+and Adam states both ways) also knows the JAX agent's state layout. Importing this package
 without torch raises ``ImportError`` naming the install command; nothing else in
 ``ddpg_jax`` imports it at module level.
 """
@@ -38,12 +39,11 @@ from ddpg_jax.torch_ref.train import (  # noqa: E402
     TorchDraws,
     TrainResult,
     benchmark_steps_per_second,
-    scale_action,
     train,
 )
 
 __all__ = [
     "DDPG", "Actor", "Batch", "Critic", "Draws", "GaussianNoise", "NStepReplayBuffer", "OUNoise",
     "PrioritizedReplayBuffer", "ReplayBuffer", "TorchDraws", "TrainResult",
-    "benchmark_steps_per_second", "make_noise", "make_replay_buffer", "scale_action", "train",
+    "benchmark_steps_per_second", "make_noise", "make_replay_buffer", "train",
 ]

@@ -1,8 +1,8 @@
 """The tutorial's training loop, with the same semantics as the JAX host loop.
 
 One environment step at a time: pick ``clip(μ(s) + noise, -1, 1)`` (or a uniform
-action during ``warmup_steps``), scale it to the environment's ``action_space``, step,
-store the unscaled action, and update once the buffer holds ``learning_starts``
+action during ``warmup_steps``), scale it to the environment's ``action_space`` and step
+(``envs.step_env``, the host loop's own protocol), store the unscaled action, and update once the buffer holds ``learning_starts``
 ready items (``DDPG.learn``: with prioritized replay, weighted, and followed by the
 priority update). ``done`` is ``terminated``, or the tutorial's ``terminated or
 truncated`` when ``bootstrap_on_truncation`` is off; n-step windows end at every
@@ -18,11 +18,11 @@ from __future__ import annotations
 import time
 from typing import NamedTuple, Protocol
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from ddpg_jax.config import Config
+from ddpg_jax.envs import make_env, step_env
 from ddpg_jax.torch_ref.ddpg import DDPG
 
 
@@ -68,11 +68,6 @@ class TrainResult(NamedTuple):
     losses: dict[str, torch.Tensor] | None
 
 
-def scale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Maps ``a ∈ [-1, 1]^A`` to ``low + (a + 1)/2 · (high - low)`` (float32 for the env)."""
-    return (low + (np.asarray(action, np.float64) + 1.0) * 0.5 * (high - low)).astype(np.float32)
-
-
 def train(
     config: Config,
     *,
@@ -96,12 +91,9 @@ def train(
       A ``TrainResult``.
     """
     steps = config.total_steps if steps is None else steps
-    env = gym.make(config.env_id)
-    state_dim = int(env.observation_space.shape[0])
-    action_dim = int(env.action_space.shape[0])
-    low = np.asarray(env.action_space.low, np.float64)
-    high = np.asarray(env.action_space.high, np.float64)
-    agent = DDPG(config, state_dim, action_dim, dtype) if agent is None else agent
+    env, spec = make_env(config.env_id)
+    action_dim = spec.act_dim
+    agent = DDPG(config, spec.obs_dim, action_dim, dtype) if agent is None else agent
     draws = TorchDraws(config.seed, agent.dtype) if draws is None else draws
     buffer = agent.replay_buffer
 
@@ -124,20 +116,18 @@ def train(
         action = choose_action(state, 0)
         for t in range(1, steps + 1):
             a = action.numpy()
-            next_state, reward, terminated, truncated, _ = env.step(scale_action(a, low, high))
-            episode_return += float(reward)
+            out = step_env(env, spec, a)  # scales the action; resets at an episode end
+            episode_return += out.reward
             # A time limit is not the end of the task: by default, bootstrap through it.
-            done = terminated or (truncated and not config.bootstrap_on_truncation)
-            buffer.push(state, a, reward, next_state, done, episode_end=terminated or truncated)
+            done = out.terminated or (out.truncated and not config.bootstrap_on_truncation)
+            buffer.push(state, a, out.reward, out.next_obs, done, episode_end=out.done)
             if buffer.can_sample(config.learning_starts):
                 losses = agent.learn(draws.indices(t, buffer, config.batch_size))
-            if terminated or truncated:
+            if out.done:
                 episode_returns.append(episode_return)
                 episode_return = 0.0
-                state, _ = env.reset()
                 agent.noise.reset()
-            else:
-                state = next_state
+            state = out.policy_obs
             action = choose_action(state, t)
         seconds = time.perf_counter() - start
     finally:

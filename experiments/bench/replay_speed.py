@@ -36,15 +36,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddpg_jax.config import Config
-from ddpg_jax.replay import (
-    PrioritizedState,
-    RingState,
-    Transition,
-    make_prioritized_buffer,
-    make_sum_tree,
-    make_uniform_buffer,
-)
-from ddpg_jax.train_step import make_train_step
+from ddpg_jax.replay import Transition, make_prioritized_buffer, make_uniform_buffer
+from ddpg_jax.replay.prioritized import PrioritizedState
+from ddpg_jax.replay.ring import RingState
+from ddpg_jax.replay.sum_tree import make_sum_tree
+from ddpg_jax.train_step import make_host_step, train_step_for
 
 OBS, ACT = 3, 1
 BATCH = 128
@@ -90,11 +86,12 @@ def fused_variants(rng):
                      ("uniform n=3", {"n_step": 3}),
                      ("prioritized n=3", {"buffer": "prioritized", "n_step": 3})]:
         config = Config(buffer_size=100_000, batch_size=BATCH, **kw)
-        ts = make_train_step(config, OBS, ACT)
-        step = jax.jit(ts.step, donate_argnums=0)
+        ts = train_step_for(config, OBS, ACT)
+        host = make_host_step(ts)
+        step = jax.jit(host.step, donate_argnums=0)
         state = jax.jit(ts.init)(jax.random.PRNGKey(0))
         state = state._replace(buffer=full_state(ts.buffer, 100_000, rng))
-        packed = [ts.pack(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), -rng.random(),
+        packed = [host.pack(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), -rng.random(),
                           rng.normal(size=OBS), 0.0, i % 200 == 199, rng.normal(size=OBS))
                   for i in range(64)]
         holder = {"state": state, "i": 0}

@@ -3,6 +3,10 @@ share of the machine's matmul rate it reaches.
 
 Usage:
     python experiments/bench/train_speed.py [--rounds 5] [--loop-steps 3000] [--out FILE.json]
+        [--baseline DIR]
+
+``--baseline DIR`` also times the host loop of another checkout of the package (e.g.
+``git worktree add /tmp/before COMMIT``), in the same rounds, and reports after / before.
 
 Everything is measured in this run, interleaved round by round (these machines are
 noisy), and the table reports medians:
@@ -10,7 +14,9 @@ noisy), and the table reports medians:
 - host loop: env steps/s of ``ddpg_jax.loop.train`` with the default config (Pendulum-v1,
   batch 128, 256-256), after the first (compiling) step, evaluations excluded;
 - fused step: µs per jitted call (add + sample + update + next action) with the
-  environment left out, synchronising on the action each step as the loop does;
+  environment left out, synchronising on the action each step as the loop does: through
+  the host loop's flat packed vector (``make_host_step``), and with the transition as a
+  pytree of seven numpy arrays (``TrainStep.step``);
 - update only: µs per ``agent.update`` with async dispatch (the arithmetic alone);
 - FLOPs of one fused step from XLA's cost analysis, and the matmul rate of this machine
   (a jitted chain of [128, 256] x [256, 256] products, XLA's own kernel);
@@ -24,6 +30,8 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -32,27 +40,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.agent import Batch
 from ddpg_jax.config import Config
-from ddpg_jax.loop import train
-from ddpg_jax.train_step import make_train_step
+from ddpg_jax.replay import Batch
+from ddpg_jax.train_step import EnvTransition, make_host_step, train_step_for
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
-def fused_step_us(ts, step, state, packed, n):
+def fused_step_us(step, state, inputs, n):
+    """µs per call of ``step(state, *inputs[i])``, synchronising on the action."""
     for i in range(n):
-        state, action, _ = step(state, packed[i % len(packed)])
+        state, action, _ = step(state, *inputs[i % len(inputs)])
         np.asarray(action)
     t0 = time.perf_counter()
     for i in range(n):
-        state, action, _ = step(state, packed[i % len(packed)])
+        state, action, _ = step(state, *inputs[i % len(inputs)])
         np.asarray(action)
     return state, (time.perf_counter() - t0) / n * 1e6
 
 
 def update_us(update, agent_state, batch, n):
+    key = jax.random.PRNGKey(0)  # DDPG's update draws nothing from it
     t0 = time.perf_counter()
     for _ in range(n):
-        agent_state, _ = update(agent_state, batch)
+        agent_state, _ = update(key, agent_state, batch)
     jax.block_until_ready(agent_state)
     return agent_state, (time.perf_counter() - t0) / n * 1e6
 
@@ -71,9 +82,22 @@ def matmul_gflops(n=400):
     return n * 2 * 128 * 256 * 256 / (time.perf_counter() - t0) / 1e9
 
 
-def host_loop_sps(config, workdir, name):
-    result = train(config, Path(workdir) / name, quiet=True, progress=False)
-    return result["steps_per_second"]
+_LOOP = """
+import json, sys
+from ddpg_jax.config import Config
+from ddpg_jax.loop import train
+config = Config.from_dict(json.loads(sys.argv[1]))
+print(json.dumps(train(config, sys.argv[2], quiet=True, progress=False)["steps_per_second"]))
+"""
+
+
+def host_loop_sps(config, workdir, name, tree=ROOT):
+    """The host loop's env steps/s, in a fresh process importing the package from ``tree``."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = subprocess.run([sys.executable, "-c", _LOOP, json.dumps(config.to_dict()),
+                          str(Path(workdir) / name)], env=env, capture_output=True, text=True,
+                         check=True, cwd=workdir)
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 def torch_loop_sps(config):
@@ -92,22 +116,30 @@ def main():
     parser.add_argument("--loop-steps", type=int, default=3000)
     parser.add_argument("--step-calls", type=int, default=300)
     parser.add_argument("--no-torch", action="store_true")
+    parser.add_argument("--baseline", type=Path, default=None,
+                        help="another checkout whose host loop is timed in the same rounds")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "train_speed.json")
     args = parser.parse_args()
 
     config = Config()
     loop_config = config.replace(total_steps=args.loop_steps, eval_every=0, eval_episodes=1)
-    ts = make_train_step(config, 3, 1)
-    step = jax.jit(ts.step, donate_argnums=0)
-    update = jax.jit(ts.agent.update, donate_argnums=0)
+    ts = train_step_for(config, 3, 1)
+    host = make_host_step(ts)
+    step = jax.jit(host.step, donate_argnums=0)
+    tree_step = jax.jit(ts.step, donate_argnums=0)
+    update = jax.jit(ts.agent.update, donate_argnums=1)
     rng = np.random.default_rng(0)
-    packed = [ts.pack(rng.normal(size=3), rng.uniform(-1, 1, 1), -rng.random(), rng.normal(size=3),
-                      0.0, 0.0, rng.normal(size=3)) for _ in range(64)]
+    raw = [(rng.normal(size=3).astype(np.float32), rng.uniform(-1, 1, 1).astype(np.float32),
+            np.float32(-rng.random()), rng.normal(size=3).astype(np.float32), np.float32(0.0),
+            np.float32(0.0), rng.normal(size=3).astype(np.float32)) for _ in range(64)]
+    packed = [(host.pack(*r),) for r in raw]
+    trees = [(EnvTransition(*r[:6]), r[6]) for r in raw]
     state = ts.init(jax.random.PRNGKey(0))
     # Fill past learning_starts so every timed call does a full update.
     for i in range(config.learning_starts + 10):
-        state, *_ = step(state, packed[i % 64])
-    cost = step.lower(state, packed[0]).compile().cost_analysis()
+        state, *_ = step(state, *packed[i % 64])
+    tree_state = jax.tree.map(jnp.copy, state)
+    cost = step.lower(state, *packed[0]).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     flops = float(cost["flops"])
     B = config.batch_size
@@ -119,16 +151,21 @@ def main():
     agent_state = ts.init(jax.random.PRNGKey(1)).agent
     agent_state, _ = update_us(update, agent_state, batch, 20)
 
-    rows = {"host_loop_sps": [], "fused_step_us": [], "update_us": [], "matmul_gflops": [],
-            "torch_loop_sps": []}
+    rows = {"host_loop_sps": [], "baseline_host_loop_sps": [], "fused_step_us": [],
+            "pytree_step_us": [], "update_us": [], "matmul_gflops": [], "torch_loop_sps": []}
     with tempfile.TemporaryDirectory() as workdir:
         for r in range(args.rounds):
-            state, us = fused_step_us(ts, step, state, packed, args.step_calls)
+            state, us = fused_step_us(step, state, packed, args.step_calls)
             rows["fused_step_us"].append(us)
+            tree_state, us = fused_step_us(tree_step, tree_state, trees, args.step_calls)
+            rows["pytree_step_us"].append(us)
             agent_state, us = update_us(update, agent_state, batch, args.step_calls)
             rows["update_us"].append(us)
             rows["matmul_gflops"].append(matmul_gflops())
             rows["host_loop_sps"].append(host_loop_sps(loop_config, workdir, f"jax{r}"))
+            if args.baseline:
+                rows["baseline_host_loop_sps"].append(
+                    host_loop_sps(loop_config, workdir, f"base{r}", args.baseline))
             if not args.no_torch:
                 sps = torch_loop_sps(loop_config)
                 if sps is not None:
@@ -141,6 +178,9 @@ def main():
     med["step_gflops_achieved"] = flops / (med["fused_step_us"] * 1e-6) / 1e9
     med["update_gflops_achieved"] = flops / (med["update_us"] * 1e-6) / 1e9
     med["share_of_matmul_rate"] = med["step_gflops_achieved"] / med["matmul_gflops"]
+    if "baseline_host_loop_sps" in med:
+        med["host_loop_over_baseline"] = med["host_loop_sps"] / med["baseline_host_loop_sps"]
+    med["pytree_over_packed"] = med["pytree_step_us"] / med["fused_step_us"]
     if "torch_loop_sps" in med:
         med["jax_over_torch"] = med["host_loop_sps"] / med["torch_loop_sps"]
     out = {
@@ -148,7 +188,8 @@ def main():
                     "cpus": os.cpu_count(), "jax": jax.__version__,
                     "xla_flags": os.environ.get("XLA_FLAGS", "")},
         "config": "defaults (Pendulum-v1, batch 128, hidden 256-256, buffer 100 000)",
-        "rounds": args.rounds, "medians": med, "all": rows,
+        "rounds": args.rounds, "baseline": str(args.baseline) if args.baseline else None,
+        "load_average": os.getloadavg(), "medians": med, "all": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
@@ -158,9 +199,13 @@ def main():
     print("-" * 46)
     labels = [
         ("host loop, env steps/s", "host_loop_sps", "{:.0f}"),
+        ("baseline host loop, env steps/s", "baseline_host_loop_sps", "{:.0f}"),
+        ("host loop / baseline", "host_loop_over_baseline", "{:.3f}x"),
         ("torch reference loop, env steps/s", "torch_loop_sps", "{:.0f}"),
         ("JAX / torch", "jax_over_torch", "{:.2f}x"),
-        ("fused step (no env), µs", "fused_step_us", "{:.0f}"),
+        ("fused step, packed (no env), µs", "fused_step_us", "{:.0f}"),
+        ("fused step, pytree (no env), µs", "pytree_step_us", "{:.0f}"),
+        ("pytree / packed", "pytree_over_packed", "{:.3f}x"),
         ("update only (async), µs", "update_us", "{:.0f}"),
         ("FLOPs per fused step (XLA), GFLOP", "step_gflop", "{:.4f}"),
         ("fused step achieves, GFLOP/s", "step_gflops_achieved", "{:.1f}"),

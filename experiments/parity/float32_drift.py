@@ -22,9 +22,10 @@ import numpy as np
 import torch
 
 from ddpg_jax import torch_ref
-from ddpg_jax.agent import Batch, make_agent
+from ddpg_jax.agent import make_agent
 from ddpg_jax.config import Config
 from ddpg_jax.parity import collect_transitions, difference, flatten_state
+from ddpg_jax.replay import Batch
 from ddpg_jax.torch_ref import convert
 
 
@@ -62,7 +63,7 @@ def main() -> None:
         for k, idx in enumerate(stream, 1):
             batch = Batch(*(jnp.asarray(data[n][idx], jnp.float32) for n in ("obs", "action", "reward", "next_obs")),
                           discount=config.gamma * (1.0 - jnp.asarray(data["done"][idx], jnp.float32)))
-            state, _ = update(state, batch)
+            state, _ = update(jax.random.PRNGKey(0), state, batch)  # DDPG draws nothing
             if k in marks:
                 out[k] = flatten_state(state)
         return out

@@ -120,7 +120,7 @@ def main() -> None:
                          for m, r in reports.items()}
         moved[name] = reports[marks[-1]].slot_mismatches
 
-    print(f"hidden {config.hidden_sizes}, {parity._describe(config)}, buffer_size {config.buffer_size}, "
+    print(f"hidden {config.hidden_sizes}, {parity.describe_replay(config)}, buffer_size {config.buffer_size}, "
           f"seed {config.seed}; worst rel over all parameters, Adam moments"
           + (" and p^a" if config.buffer == "prioritized" else ""))
     print(f"{'updates':>8}" + "".join(f"  {c:>24}" for c in columns))
@@ -151,17 +151,17 @@ def training_run(config: Config, steps: int, json_path: str | None) -> None:
     """Per-episode returns of a float64 training run: JAX, torch, and torch one ulp away."""
     torch.set_num_threads(1)
     with jax.enable_x64(True):
-        spec, initial, _, jax_returns, recorded = parity._run_jax_recorded(config, steps, jax.numpy.float64)
+        spec, initial, _, jax_returns, recorded = parity.run_jax_recorded(config, steps, jax.numpy.float64)
         runs = {}
         for name, nudged in (("torch", False), ("torch+1ulp", True)):
             ref = torch_ref.DDPG(config, spec.obs_dim, spec.act_dim, torch.float64)
             convert.load_agent_state(ref, initial)
             if nudged:
                 nudge(ref)
-            draws = parity._ReplayedDraws(recorded, torch.float64)
+            draws = parity.ReplayedDraws(recorded, torch.float64)
             runs[name] = torch_ref.train(config, steps=steps, dtype=torch.float64, agent=ref,
                                          draws=draws).episode_returns
-    print(f"hidden {config.hidden_sizes}, {parity._describe(config)}, float64 training run of {steps} steps; "
+    print(f"hidden {config.hidden_sizes}, {parity.describe_replay(config)}, float64 training run of {steps} steps; "
           "rel = |a - torch| / |torch| per episode")
     print(f"{'episode':>7}  {'jax':>12}  {'torch':>12}  {'torch+1ulp':>12}  {'rel jax':>9}  {'rel +1ulp':>9}")
     rows = []

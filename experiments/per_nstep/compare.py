@@ -31,10 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from ddpg_jax.config import Config
-from ddpg_jax.evaluate import first_step_at_or_above
 from ddpg_jax.loop import train
 from ddpg_jax.runlog import read_metrics
-from ddpg_jax.stats import iqm, quantile_band
+from ddpg_jax.stats import first_step_at_or_above, iqm, quantile_band
 
 HERE = Path(__file__).parent
 VARIANTS = {

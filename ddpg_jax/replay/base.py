@@ -1,0 +1,126 @@
+"""The replay interface: what a buffer stores, what it returns, its functions, and the
+one validation of replay settings (used by ``Config`` and by the buffer factories).
+
+This module imports nothing else of the package, so ``config`` can use its checks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+if TYPE_CHECKING:  # annotations only: Config imports this module, and jax is slow to import
+    import jax
+
+
+class Transition(NamedTuple):
+    """One stored step. ``terminated`` is 1.0 where bootstrapping must stop.
+
+    Shapes (one item): obs ``[obs_dim]``, action ``[act_dim]`` (unscaled, in [-1, 1]),
+    reward ``[]``, next_obs ``[obs_dim]``, terminated ``[]``, episode_end ``[]``.
+
+    ``episode_end`` is 1.0 on the last step of an episode, terminated or truncated
+    alike: n-step windows (``replay.nstep``) stop there.
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    episode_end: jax.Array
+
+
+class Batch(NamedTuple):
+    """A batch of (n-step) transitions, what an update learns from.
+
+    obs/next_obs ``[B, obs_dim]``, action ``[B, act_dim]`` (in [-1, 1]), reward ``[B]``
+    (the discounted m-step return), discount ``[B]``: the multiplier of
+    ``Q'(next_obs, μ'(next_obs))``, ``γ^m (1 - terminated)``.
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    discount: jax.Array
+
+
+class BufferSample(NamedTuple):
+    """A sampled ``Batch``, its start slots ``indices [B]`` and importance weights
+    ``weights [B]`` (ones for uniform sampling)."""
+
+    experience: Batch
+    indices: jax.Array
+    weights: jax.Array
+
+
+class Buffer(NamedTuple):
+    """Pure replay functions; none is jitted (the caller jits and donates the state).
+
+    - ``init(example) -> state``: ``example`` is one ``Transition`` (no batch axis).
+    - ``add(state, item) -> state``: writes one transition.
+    - ``sample(key, state, batch_size, step) -> BufferSample``: ``step`` is the number
+      of updates done so far (the prioritized buffer's β schedule follows it). Call
+      only when ``can_sample(state, 1)``.
+    - ``can_sample(state, min_size) -> bool []``: at least ``min_size`` ready items.
+    - ``num_ready(state) -> int32 []``: items that can be sampled.
+    - ``set_priorities(state, indices, priorities) -> state``, prioritized buffers only
+      (None otherwise): ``priorities [B] >= 0`` for the slots ``indices [B]`` of the
+      last sample; indices outside ``[0, capacity)`` are skipped.
+    """
+
+    init: Callable[[Transition], Any]
+    add: Callable[[Any, Transition], Any]
+    sample: Callable[..., BufferSample]
+    can_sample: Callable[[Any, int], jax.Array]
+    num_ready: Callable[[Any], jax.Array]
+    capacity: int
+    n_step: int
+    set_priorities: Callable[[Any, jax.Array, jax.Array], Any] | None = None
+
+    @property
+    def prioritized(self) -> bool:
+        return self.set_priorities is not None
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def check_n_step(n_step: Any, capacity: int, capacity_name: str | None = None) -> None:
+    """Raises ``ValueError`` unless ``1 <= n_step <= capacity``.
+
+    Args:
+      n_step: n of the n-step returns.
+      capacity: the buffer's capacity.
+      capacity_name: the config field that holds the capacity (None: a factory's
+        ``capacity`` argument), for the message.
+    """
+    if not _is_int(n_step) or n_step < 1:
+        raise ValueError(f"n_step={n_step!r} is invalid; allowed: an integer >= 1")
+    if n_step > capacity:
+        if capacity_name:
+            raise ValueError(f"n_step={n_step!r} is larger than {capacity_name}={capacity!r}; "
+                             f"allowed: n_step <= {capacity_name}")
+        raise ValueError(f"n_step={n_step!r} is larger than the capacity {capacity!r}; "
+                         "allowed: n_step <= capacity")
+
+
+def check_per(alpha: float, beta0: float, beta_steps: int, eps: float = 1e-6, prefix: str = "") -> None:
+    """Raises ``ValueError`` naming the first invalid PER setting.
+
+    Args:
+      alpha, beta0, beta_steps, eps: PER's α, β at step 0, updates over which β rises to
+        1, and the ε added to |δ|.
+      prefix: how the names are spelled where they came from (``"per_"`` for ``Config``).
+    """
+    if not alpha >= 0.0:
+        raise ValueError(f"{prefix}alpha={alpha!r} is invalid; allowed: a number >= 0")
+    if not 0.0 <= beta0 <= 1.0:
+        raise ValueError(f"{prefix}beta0={beta0!r} is invalid; allowed: a number in [0, 1]")
+    if not _is_int(beta_steps) or beta_steps < 1:
+        raise ValueError(f"{prefix}beta_steps={beta_steps!r} is invalid; allowed: an integer >= 1")
+    if not eps > 0.0:
+        # A priority of 0 is never drawn again, so its TD error could never be refreshed.
+        raise ValueError(f"{prefix}eps={eps!r} is invalid; allowed: a number > 0")
