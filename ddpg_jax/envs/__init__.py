@@ -12,13 +12,17 @@ from ddpg_jax.envs.gym_env import (
     scale_action,
     step_env,
 )
+from ddpg_jax.envs.pendulum_jax import Pendulum, PendulumState, make_pendulum
 
 __all__ = [
     "EnvSpec",
     "EnvStep",
+    "Pendulum",
+    "PendulumState",
     "can_snapshot_mid_episode",
     "env_snapshot",
     "make_env",
+    "make_pendulum",
     "pendulum_angle",
     "restore_env",
     "scale_action",

@@ -1,0 +1,193 @@
+"""Gymnasium's ``Pendulum-v1`` as pure JAX functions, for loops that run under ``jit``,
+``lax.scan`` and ``vmap``.
+
+Reference: Gymnasium 1.4.0, ``gymnasium/envs/classic_control/pendulum.py`` (``PendulumEnv``)
+wrapped in its registered 200-step ``TimeLimit``. The constants, the dynamics (semi-implicit
+Euler, the torque clipped to ``max_torque``, the new θ̇ clipped to ``max_speed``), the
+reward (on the state before the step), the observation ``[cos θ, sin θ, θ̇]`` and the start
+distribution are Gymnasium's. The time limit is a step counter in the state, reported as
+``truncated``; Pendulum never terminates. As in Gymnasium, θ is not wrapped: it is the
+angle from upright, accumulated over the episode, so a Gymnasium state copied into
+``reset_to`` (or out of a ``PendulumState``) means the same in both; in float32 that
+copy rounds θ to the resolution of its magnitude, which coarsens as a spinning pendulum
+accumulates turns.
+
+The step is written for one environment; ``vmap`` it for many. There is no automatic reset:
+the caller resets where ``truncated`` says the episode ended.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+MAX_SPEED = 8.0
+MAX_TORQUE = 2.0
+DT = 0.05
+MASS = 1.0
+LENGTH = 1.0
+MAX_EPISODE_STEPS = 200
+START_THETA = math.pi  # reset draws θ ~ U(-START_THETA, START_THETA)
+START_THETADOT = 1.0  # and θ̇ ~ U(-START_THETADOT, START_THETADOT)
+
+# 2π split Cody-Waite style: the high part has few mantissa bits, so k · _TWO_PI_HI is exact
+# and x - k · _TWO_PI_HI loses nothing. In float32 a plain (x + π) % 2π - π rounds x + π
+# (half an ulp of θ) and carries k times the rounding of 2π, both of which grow with |θ|,
+# and θ reaches tens of radians when the pendulum spins.
+_TWO_PI_HI = 6.28125
+_TWO_PI_LO = 2.0 * math.pi - _TWO_PI_HI
+
+
+class PendulumState(NamedTuple):
+    """One pendulum's state (a pytree; batch it by ``vmap``).
+
+    Attributes:
+      theta: ``[]`` angle from upright in radians, not wrapped (Gymnasium's ``state[0]``).
+      thetadot: ``[]`` angular velocity in rad/s (Gymnasium's ``state[1]``).
+      t: ``[]`` int32, steps taken in this episode (Gymnasium's ``TimeLimit`` count).
+    """
+
+    theta: jax.Array
+    thetadot: jax.Array
+    t: jax.Array
+
+
+class Pendulum(NamedTuple):
+    """A JAX ``Pendulum-v1``: pure functions and the constants an agent needs.
+
+    ``reset(key) -> (state, obs)``, ``reset_to(theta, thetadot, t=0) -> (state, obs)``,
+    ``step(state, action) -> (state, obs, reward, terminated, truncated)``,
+    ``observe(state) -> obs``. ``obs_dim``, ``act_dim``, ``action_low`` and ``action_high``
+    have the names and meaning of ``EnvSpec``'s fields.
+    """
+
+    reset: Any
+    reset_to: Any
+    step: Any
+    observe: Any
+    obs_dim: int
+    act_dim: int
+    action_low: np.ndarray  # [act_dim]
+    action_high: np.ndarray  # [act_dim]
+    max_episode_steps: int
+
+
+def angle_normalize(x: jax.Array) -> jax.Array:
+    """``x`` wrapped to [-π, π], as Gymnasium's ``angle_normalize`` (up to the sign at ±π,
+    which its one use, a square, does not see).
+
+    Args:
+      x: angles in radians, any shape and float dtype.
+
+    Returns:
+      Angles of the same shape and dtype, ``x - 2πk`` for the nearest integer ``k``.
+    """
+    k = jnp.round(x / (2.0 * math.pi))
+    return (x - k * _TWO_PI_HI) - k * _TWO_PI_LO
+
+
+def make_pendulum(
+    g: float = 10.0, max_episode_steps: int = MAX_EPISODE_STEPS, dtype: Any = jnp.float32
+) -> Pendulum:
+    """Builds Gymnasium's ``Pendulum-v1`` as pure functions.
+
+    Reference: Gymnasium's ``PendulumEnv`` (``gym.make("Pendulum-v1", g=g)``), with its
+    ``TimeLimit`` as the step counter ``PendulumState.t``.
+
+    Args:
+      g: gravitational acceleration in m/s² (Gymnasium's ``g``).
+      max_episode_steps: the step at which ``truncated`` becomes true.
+      dtype: float dtype of the state, observation and reward (float64 needs
+        ``jax_enable_x64``).
+
+    Returns:
+      A ``Pendulum``.
+
+    Raises:
+      ValueError: ``g`` not finite, or ``max_episode_steps`` below 1.
+    """
+    if not math.isfinite(g):
+        raise ValueError(f"g={g!r} is not finite; allowed: a finite float (Gymnasium's 10.0)")
+    if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
+        raise ValueError(
+            f"max_episode_steps={max_episode_steps!r}; allowed: an integer >= 1 "
+            f"(Pendulum-v1's is {MAX_EPISODE_STEPS})"
+        )
+    max_episode_steps = int(max_episode_steps)
+    dtype = jnp.dtype(dtype)
+    gravity_term = 3.0 * g / (2.0 * LENGTH)
+    torque_term = 3.0 / (MASS * LENGTH**2)
+    start_high = jnp.array([START_THETA, START_THETADOT], dtype)
+
+    def observe(state):
+        """``[cos θ, sin θ, θ̇]``, ``[3]``, Gymnasium's ``_get_obs``."""
+        return jnp.stack([jnp.cos(state.theta), jnp.sin(state.theta), state.thetadot])
+
+    def reset_to(theta, thetadot, t=0):
+        """A given state and its observation.
+
+        Args:
+          theta: ``[]`` angle from upright (radians), e.g. a Gymnasium ``state[0]``.
+          thetadot: ``[]`` angular velocity (rad/s).
+          t: ``[]`` steps already taken in the episode.
+
+        Returns:
+          ``(state, obs: [3])``.
+        """
+        state = PendulumState(
+            jnp.asarray(theta, dtype), jnp.asarray(thetadot, dtype), jnp.asarray(t, jnp.int32)
+        )
+        return state, observe(state)
+
+    def reset(key):
+        """A start state, θ ~ U(-π, π), θ̇ ~ U(-1, 1), and its observation.
+
+        Args:
+          key: a PRNG key.
+
+        Returns:
+          ``(state, obs: [3])``.
+        """
+        theta, thetadot = jax.random.uniform(key, (2,), dtype, -start_high, start_high)
+        return reset_to(theta, thetadot)
+
+    def step(state, action):
+        """One step of Gymnasium's ``PendulumEnv.step`` and its ``TimeLimit``.
+
+        Args:
+          state: a ``PendulumState``.
+          action: ``[1]`` torque in the environment's units (``action_low`` to
+            ``action_high``); values beyond ``±max_torque`` are clipped, as Gymnasium does.
+
+        Returns:
+          ``(state, obs: [3], reward: [], terminated: [] bool, truncated: [] bool)``; the
+          reward ``-(angle_normalize(θ)² + 0.1 θ̇² + 0.001 u²)`` is for the state before the
+          step, ``terminated`` is always false and ``truncated`` is true from the
+          ``max_episode_steps``-th step of the episode on.
+        """
+        th, thdot = state.theta, state.thetadot
+        u = jnp.clip(jnp.asarray(action, dtype), -MAX_TORQUE, MAX_TORQUE)[0]
+        costs = angle_normalize(th) ** 2 + 0.1 * thdot**2 + 0.001 * u**2
+        new_thdot = thdot + (gravity_term * jnp.sin(th) + torque_term * u) * DT
+        new_thdot = jnp.clip(new_thdot, -MAX_SPEED, MAX_SPEED)
+        new_th = th + new_thdot * DT
+        new_state = PendulumState(new_th, new_thdot, state.t + 1)
+        terminated = jnp.zeros((), jnp.bool_)
+        truncated = new_state.t >= max_episode_steps
+        return new_state, observe(new_state), -costs, terminated, truncated
+
+    return Pendulum(
+        reset=reset,
+        reset_to=reset_to,
+        step=step,
+        observe=observe,
+        obs_dim=3,
+        act_dim=1,
+        action_low=np.full((1,), -MAX_TORQUE, dtype),
+        action_high=np.full((1,), MAX_TORQUE, dtype),
+        max_episode_steps=max_episode_steps,
+    )
