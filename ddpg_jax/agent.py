@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import optax
 
 from ddpg_jax.config import Config
+from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.networks import Networks, make_networks
 from ddpg_jax.optim import adam
 from ddpg_jax.replay.base import Batch
@@ -64,6 +65,12 @@ class Agent(NamedTuple):
     dtype: Any
 
 
+def polyak(new: Any, old: Any, hyper: Hyperparams) -> Any:
+    """The soft target update ``τ · new + (1 - τ) · old`` (as ``optax.incremental_update``,
+    with ``1 - τ`` from the host)."""
+    return jax.tree.map(lambda n, o: hyper.tau * n + hyper.tau_complement * o, new, old)
+
+
 def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Agent:
     """Builds the DDPG functions for one observation and action size.
 
@@ -74,10 +81,10 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
       dtype: parameter dtype (float64 needs ``jax_enable_x64``, for parity checks).
     """
     nets = make_networks(obs_dim, act_dim, config.hidden_sizes)
-    # optax.adam, with bias corrections that stay accurate in float32 (see optim.py).
-    actor_optim = adam(config.actor_lr)
-    critic_optim = adam(config.critic_lr)
-    tau = config.tau
+    defaults = hyperparams_of(config, dtype)
+    # optax.adam, with bias corrections that stay accurate in float32 (see optim.py). The
+    # learning rate only scales the update: its state is the same for every rate.
+    init_optim = adam(config.actor_lr).init
 
     def init(key: jax.Array) -> AgentState:
         actor_key, critic_key = jax.random.split(key)
@@ -89,8 +96,8 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
             # The tutorial's copy.deepcopy: targets start equal to the online networks.
             actor_target=jax.tree.map(jnp.copy, actor_params),
             critic_target=jax.tree.map(jnp.copy, critic_params),
-            actor_opt=actor_optim.init(actor_params),
-            critic_opt=critic_optim.init(critic_params),
+            actor_opt=init_optim(actor_params),
+            critic_opt=init_optim(critic_params),
             step=jnp.zeros((), jnp.int32),
         )
 
@@ -106,7 +113,8 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     def actor_loss_fn(actor_params, critic_params, obs: jax.Array):
         return -jnp.mean(nets.critic(critic_params, obs, nets.actor(actor_params, obs)))
 
-    def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None):
+    def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None,
+               hyper: Hyperparams | None = None):
         """One DDPG update.
 
         Args:
@@ -115,11 +123,13 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
           state: the agent's state.
           batch: a ``Batch`` of B transitions.
           weights: ``[B]`` importance weights of the critic's squared errors (None: ones).
+          hyper: the learning rates and τ as arrays (None: the config's values).
 
         Returns:
           ``(new_state, UpdateInfo)``.
         """
         del key
+        hyper = defaults if hyper is None else hyper
         if weights is None:
             weights = jnp.ones_like(batch.reward)
         next_action = nets.actor(state.actor_target, batch.next_obs)
@@ -129,20 +139,20 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         (critic_loss, (q, td_error)), critic_grads = jax.value_and_grad(
             critic_loss_fn, has_aux=True
         )(state.critic_params, batch, target, weights)
-        critic_updates, critic_opt = critic_optim.update(critic_grads, state.critic_opt)
+        critic_updates, critic_opt = adam(hyper.critic_lr).update(critic_grads, state.critic_opt)
         critic_params = optax.apply_updates(state.critic_params, critic_updates)
 
         actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(
             state.actor_params, critic_params, batch.obs
         )
-        actor_updates, actor_opt = actor_optim.update(actor_grads, state.actor_opt)
+        actor_updates, actor_opt = adam(hyper.actor_lr).update(actor_grads, state.actor_opt)
         actor_params = optax.apply_updates(state.actor_params, actor_updates)
 
         new_state = AgentState(
             actor_params=actor_params,
             critic_params=critic_params,
-            actor_target=optax.incremental_update(actor_params, state.actor_target, tau),
-            critic_target=optax.incremental_update(critic_params, state.critic_target, tau),
+            actor_target=polyak(actor_params, state.actor_target, hyper),
+            critic_target=polyak(critic_params, state.critic_target, hyper),
             actor_opt=actor_opt,
             critic_opt=critic_opt,
             step=state.step + 1,

@@ -1,7 +1,9 @@
 """Exploration noise as pure functions with explicit keys.
 
 Both kinds share one interface, ``init() -> state``, ``reset(state) -> state`` and
-``sample(key, state) -> (noise, new_state)``, so the train step treats them alike.
+``sample(key, state, hyper=None) -> (noise, new_state)``, so the train step treats them
+alike. ``hyper`` carries σ and θ as arrays (``Hyperparams``; None: the values the
+process was built with), so a vmapped run can explore with its own scale.
 Unlike rlax's OU helper, ``sample`` returns the advanced state: the process is carried
 by the caller, and nothing is lost between calls.
 """
@@ -14,11 +16,12 @@ import jax
 import jax.numpy as jnp
 
 from ddpg_jax.config import Config
+from ddpg_jax.hyperparams import Hyperparams
 
 
 class Noise(NamedTuple):
     """A noise process: ``init() -> state``, ``reset(state) -> state``,
-    ``sample(key, state) -> (noise: [act_dim], state)``."""
+    ``sample(key, state, hyper=None) -> (noise: [act_dim], state)``."""
 
     init: Any
     reset: Any
@@ -44,9 +47,10 @@ def ornstein_uhlenbeck(act_dim: int, theta: float, sigma: float, mu: float = 0.0
     def reset(state):
         return jnp.full_like(state, mu)
 
-    def sample(key, state):
+    def sample(key, state, hyper: Hyperparams | None = None):
+        th, sd = (theta, sigma) if hyper is None else (hyper.ou_theta, hyper.noise_scale)
         eps = jax.random.normal(key, state.shape, state.dtype)
-        new_state = state + theta * (mu - state) + sigma * eps
+        new_state = state + th * (mu - state) + sd * eps
         return new_state, new_state
 
     return Noise(init, reset, sample)
@@ -61,8 +65,9 @@ def gaussian(act_dim: int, sigma: float) -> Noise:
     def reset(state):
         return state
 
-    def sample(key, state):
-        return sigma * jax.random.normal(key, state.shape, state.dtype), state
+    def sample(key, state, hyper: Hyperparams | None = None):
+        sd = sigma if hyper is None else hyper.noise_scale
+        return sd * jax.random.normal(key, state.shape, state.dtype), state
 
     return Noise(init, reset, sample)
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from ddpg_jax.agent import Agent, AgentState, UpdateInfo, make_agent
 from ddpg_jax.config import Config
+from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.noise import Noise, make_noise
 from ddpg_jax.replay import Buffer, BufferSample, Transition, make_buffer
 
@@ -41,6 +42,8 @@ class TrainState(NamedTuple):
     # non-finite (0: never). Updated inside the step, so watching for divergence costs
     # no host sync; the loop reads it where it syncs anyway (logging, checkpoints).
     health: jax.Array
+    # The float hyperparameters as arrays: vmap over them to train several settings.
+    hyper: Hyperparams
 
 
 class EnvTransition(NamedTuple):
@@ -100,7 +103,7 @@ def act_keys(key: jax.Array) -> ActKeys:
 
 
 class TrainStep(NamedTuple):
-    """``init(key) -> TrainState``; ``first_action(state, obs) -> (state, action, StepInfo)``;
+    """``init(key, hyper=None) -> TrainState``; ``first_action(state, obs) -> (state, action, StepInfo)``;
     ``step(state, transition, policy_obs) -> (state, action, StepInfo)``; and the parts.
 
     None of the functions is jitted: the caller jits (donating ``state``)."""
@@ -114,17 +117,19 @@ class TrainStep(NamedTuple):
 
 
 def learn(agent: Agent, buffer: Buffer, batch_size: int, per_eps: float, key: jax.Array,
-          agent_state: AgentState, buffer_state: Any) -> tuple[AgentState, UpdateInfo, BufferSample, jax.Array]:
-    """One update on a batch that the buffer samples with ``key``.
+          agent_state: AgentState, buffer_state: Any,
+          hyper: Hyperparams | None = None) -> tuple[AgentState, UpdateInfo, BufferSample, jax.Array]:
+    """One update on a batch that the buffer samples with ``key``, under ``hyper`` (None:
+    the values the agent and the buffer were built with).
 
     Returns:
       ``(agent_state, UpdateInfo, BufferSample, priorities [B])``: the new priorities
       ``|δ| + per_eps`` of the sampled slots, for ``buffer.set_priorities``.
     """
     # agent_state.step, the updates done so far, drives the prioritized buffer's β.
-    sample = buffer.sample(key, buffer_state, batch_size, agent_state.step)
+    sample = buffer.sample(key, buffer_state, batch_size, agent_state.step, hyper)
     agent_state, info = agent.update(jax.random.fold_in(key, 1), agent_state, sample.experience,
-                                     sample.weights)
+                                     sample.weights, hyper)
     return agent_state, info, sample, jnp.abs(info.td_error) + per_eps
 
 
@@ -167,8 +172,10 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
     per_eps = config.per_eps
     no_slots = jnp.full((batch_size,), -1, jnp.int32)  # outside the buffer: set_priorities skips it
 
-    def init(key: jax.Array) -> TrainState:
+    def init(key: jax.Array, hyper: Hyperparams | None = None) -> TrainState:
+        """A new run's state; ``hyper`` (from ``hyperparams_of``) defaults to the config's."""
         agent_key, run_key = jax.random.split(key)
+        hyper = hyperparams_of(config, np.dtype(dtype)) if hyper is None else hyper
         obs, scalar = jnp.zeros((agent.obs_dim,), dtype), jnp.zeros((), dtype)
         example = Transition(obs, jnp.zeros((agent.act_dim,), dtype), scalar, obs, scalar, scalar)
         return TrainState(
@@ -178,11 +185,12 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
             key=run_key,
             env_steps=jnp.zeros((), jnp.int32),
             health=jnp.zeros((len(HEALTH_FIELDS),), jnp.int32),
+            hyper=jax.tree.map(lambda x: jnp.asarray(x, dtype), hyper),
         )
 
-    def explore(key, actor_params, obs, noise_state, env_steps):
+    def explore(key, actor_params, obs, noise_state, env_steps, hyper):
         keys = act_keys(key)
-        eps, noise_state = noise.sample(keys.noise, noise_state)
+        eps, noise_state = noise.sample(keys.noise, noise_state, hyper)
         policy = jnp.clip(agent.act(actor_params, obs) + eps, -1.0, 1.0)
         uniform = jax.random.uniform(keys.uniform, policy.shape, policy.dtype, -1.0, 1.0)
         return jnp.where(env_steps < warmup_steps, uniform, policy), noise_state
@@ -192,17 +200,17 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
         key, act_key = first_action_keys(state.key)
         noise_state = noise.reset(state.noise)
         action, noise_state = explore(act_key, state.agent.actor_params, jnp.asarray(obs, dtype),
-                                      noise_state, state.env_steps)
+                                      noise_state, state.env_steps, state.hyper)
         zero = jnp.zeros((), dtype)
         return state._replace(noise=noise_state, key=key), action, StepInfo(zero, zero, zero, no_slots)
 
-    def update_branch(key, agent_state: AgentState, buffer_state):
+    def update_branch(key, agent_state: AgentState, buffer_state, hyper):
         agent_state, info, sample, priorities = learn(agent, buffer, batch_size, per_eps, key,
-                                                      agent_state, buffer_state)
+                                                      agent_state, buffer_state, hyper)
         step_info = StepInfo(info.critic_loss, info.actor_loss, info.q_mean, sample.indices)
         return agent_state, step_info, priorities
 
-    def skip(key, agent_state: AgentState, buffer_state):
+    def skip(key, agent_state: AgentState, buffer_state, hyper):
         zero = jnp.zeros((), dtype)
         return agent_state, StepInfo(zero, zero, zero, no_slots), jnp.zeros((batch_size,), dtype)
 
@@ -219,26 +227,27 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
           ``(new_state, action: [act_dim] in [-1, 1], StepInfo)``.
         """
         item = stored(transition, dtype, bootstrap_on_truncation)
-        buffer_state = buffer.add(state.buffer, item)
+        buffer_state = buffer.add(state.buffer, item, state.hyper)
         env_steps = state.env_steps + 1
         keys = step_keys(state.key)
         agent_state, info, priorities = jax.lax.cond(
             buffer.can_sample(buffer_state, learning_starts), update_branch, skip,
-            keys.learn, state.agent, buffer_state,
+            keys.learn, state.agent, buffer_state, state.hyper,
         )
         if buffer.set_priorities is not None:
             # Outside the cond, so that XLA updates the sum tree in place rather than
             # copying it into both branches.
-            buffer_state = buffer.set_priorities(buffer_state, info.indices, priorities)
+            buffer_state = buffer.set_priorities(buffer_state, info.indices, priorities, state.hyper)
         episode_start = item.episode_end > 0
         noise_state = jnp.where(episode_start, noise.reset(state.noise), state.noise)
         action, noise_state = explore(keys.act, agent_state.actor_params,
-                                      jnp.asarray(policy_obs, dtype), noise_state, env_steps)
+                                      jnp.asarray(policy_obs, dtype), noise_state, env_steps, state.hyper)
         # One small vector op, so the watch adds a single fusion to the step.
         finite = jnp.stack([jnp.isfinite(info.critic_loss), jnp.isfinite(info.actor_loss),
                             jnp.isfinite(info.q_mean), jnp.all(jnp.isfinite(action))])
         health = jnp.where((state.health == 0) & ~finite, env_steps, state.health)
-        new_state = TrainState(agent_state, buffer_state, noise_state, keys.carry, env_steps, health)
+        new_state = TrainState(agent_state, buffer_state, noise_state, keys.carry, env_steps, health,
+                               state.hyper)
         return new_state, action, info
 
     return TrainStep(init, first_action, step, agent, buffer, noise)

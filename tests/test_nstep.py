@@ -72,7 +72,7 @@ def adder(kind: str, n: int):
 
 @functools.cache
 def assembler(n: int):
-    return jax.jit(functools.partial(nstep.assemble, n_step=n, gamma=GAMMA))
+    return jax.jit(functools.partial(nstep.assemble, n_step=n, powers=nstep.discount_powers(GAMMA, n)))
 
 
 def example() -> Transition:

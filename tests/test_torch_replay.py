@@ -71,7 +71,8 @@ def assemble_all(n: int):
     """The n-step items of all CAPACITY slots (fixed shape, so one compilation)."""
 
     def run(ring):
-        return nstep.assemble(ring.data, jnp.arange(CAPACITY), ring.insert_pos, ring.size, n, GAMMA)
+        return nstep.assemble(ring.data, jnp.arange(CAPACITY), ring.insert_pos, ring.size, n,
+                              nstep.discount_powers(GAMMA, n))
 
     return jax.jit(run)
 

@@ -206,7 +206,8 @@ class _Comparison:
         @jax.jit
         def prime(agent_state: AgentState, buffer_state, slots):
             ring = buffer_state.ring
-            exp = nstep.assemble(ring.data, slots, ring.insert_pos, ring.size, buffer.n_step, config.gamma)
+            exp = nstep.assemble(ring.data, slots, ring.insert_pos, ring.size, buffer.n_step,
+                                 nstep.discount_powers(config.gamma, buffer.n_step))
             next_q = nets.critic(agent_state.critic_target, exp.next_obs,
                                  nets.actor(agent_state.actor_target, exp.next_obs))
             td = exp.reward + exp.discount * next_q - nets.critic(agent_state.critic_params, exp.obs,

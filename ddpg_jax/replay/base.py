@@ -59,15 +59,18 @@ class Buffer(NamedTuple):
     """Pure replay functions; none is jitted (the caller jits and donates the state).
 
     - ``init(example) -> state``: ``example`` is one ``Transition`` (no batch axis).
-    - ``add(state, item) -> state``: writes one transition.
-    - ``sample(key, state, batch_size, step) -> BufferSample``: ``step`` is the number
-      of updates done so far (the prioritized buffer's β schedule follows it). Call
-      only when ``can_sample(state, 1)``.
+    - ``add(state, item, hyper=None) -> state``: writes one transition.
+    - ``sample(key, state, batch_size, step, hyper=None) -> BufferSample``: ``step`` is
+      the number of updates done so far (the prioritized buffer's β schedule follows
+      it). Call only when ``can_sample(state, 1)``.
     - ``can_sample(state, min_size) -> bool []``: at least ``min_size`` ready items.
     - ``num_ready(state) -> int32 []``: items that can be sampled.
-    - ``set_priorities(state, indices, priorities) -> state``, prioritized buffers only
-      (None otherwise): ``priorities [B] >= 0`` for the slots ``indices [B]`` of the
-      last sample; indices outside ``[0, capacity)`` are skipped.
+    - ``set_priorities(state, indices, priorities, hyper=None) -> state``, prioritized
+      buffers only (None otherwise): ``priorities [B] >= 0`` for the slots
+      ``indices [B]`` of the last sample; indices outside ``[0, capacity)`` are skipped.
+
+    ``hyper`` is the run's ``Hyperparams`` (γ's powers, PER's α and β0 as arrays); None
+    uses the values the buffer was built with.
     """
 
     init: Callable[[Transition], Any]

@@ -25,6 +25,8 @@ that holds the oldest data the ring is about to overwrite, can enter a window.
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -105,7 +107,7 @@ def assemble(
     insert_pos: jax.Array,
     size: jax.Array,
     n_step: int,
-    gamma: float,
+    powers: Any,
 ) -> Batch:
     """The n-step transitions that start at ``slots``.
 
@@ -116,13 +118,14 @@ def assemble(
       insert_pos: ``[]`` the ring's write position.
       size: ``[]`` the ring's fill level.
       n_step: n >= 1 (static).
-      gamma: γ (static).
+      powers: ``[n + 1]``, ``γ^0 .. γ^n`` (``discount_powers``; an array leaf of
+        ``Hyperparams`` in the train step).
 
     Returns:
       A ``Batch`` with leaves ``[B, ...]``. For ``n = 1`` it is the stored transition
       with ``discount = γ (1 - terminated)``, bit for bit.
     """
-    powers = jnp.asarray(discount_powers(gamma, n_step), data.reward.dtype)
+    powers = jnp.asarray(powers, data.reward.dtype)
     obs = data.obs[slots]
     action = data.action[slots]
     if n_step == 1:

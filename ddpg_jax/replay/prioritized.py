@@ -23,7 +23,7 @@ newest items that are not ready yet (see ``replay.nstep``).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -43,15 +43,17 @@ class PrioritizedState(NamedTuple):
     max_priority: jax.Array
 
 
+def beta_at(step: jax.Array, beta0_complement: Any, beta_steps: int, dtype=jnp.float32) -> jax.Array:
+    """β after ``step`` updates: linear from β0 at step 0 to exactly 1 at ``beta_steps``,
+    computed in ``dtype`` as ``1 - (1 - β0) · max(1 - step / beta_steps, 0)``; the caller
+    gives ``1 - β0``."""
+    left = jnp.maximum(1.0 - jnp.asarray(step, dtype) / beta_steps, 0.0)
+    return 1.0 - beta0_complement * left
+
+
 def beta_schedule(beta0: float, beta_steps: int, dtype=jnp.float32):
-    """``step -> β``: linear from ``beta0`` at step 0 to exactly 1 at ``beta_steps``,
-    computed in ``dtype`` as ``1 - (1 - β0) · max(1 - step / beta_steps, 0)``."""
-
-    def beta(step: jax.Array) -> jax.Array:
-        left = jnp.maximum(1.0 - jnp.asarray(step, dtype) / beta_steps, 0.0)
-        return 1.0 - (1.0 - beta0) * left
-
-    return beta
+    """``step -> β`` for a fixed β0 (see ``beta_at``)."""
+    return lambda step: beta_at(step, 1.0 - beta0, beta_steps, dtype)
 
 
 def stratified_uniforms(key: jax.Array, batch_size: int, dtype=jnp.float32) -> jax.Array:
@@ -91,13 +93,18 @@ def make_prioritized_buffer(
     check_n_step(n_step, capacity)
     check_per(alpha, beta0, beta_steps)
     tree_fns = make_sum_tree(capacity, fanout, dtype)
-    beta = beta_schedule(beta0, beta_steps, dtype)
+    # The float settings when no Hyperparams are given (a train step passes its own).
+    defaults = {"per_alpha": alpha, "beta0_complement": 1.0 - beta0,
+                "gamma_powers": nstep.discount_powers(gamma, n_step)}
+
+    def setting(hyper, name: str):
+        return defaults[name] if hyper is None else getattr(hyper, name)
 
     # p^α overflows float32 for large priorities and α (1e6^10); capped leaves keep the
     # total finite, so sampling stays defined (such items become equally likely).
     leaf_cap = float(jnp.finfo(dtype).max) / (2 * capacity)
 
-    def leaf_values(priorities: jax.Array) -> jax.Array:
+    def leaf_values(priorities: jax.Array, alpha) -> jax.Array:
         p = jnp.asarray(priorities, dtype)
         powered = jnp.minimum(jnp.power(jnp.where(p > 0, p, 1.0), alpha), leaf_cap)
         return jnp.where(p > 0, powered, 0.0)
@@ -105,34 +112,36 @@ def make_prioritized_buffer(
     def init(example) -> PrioritizedState:
         return PrioritizedState(ring.init(example), tree_fns.init(), jnp.ones((), dtype))
 
-    def add(state: PrioritizedState, item) -> PrioritizedState:
+    def add(state: PrioritizedState, item, hyper=None) -> PrioritizedState:
         """Writes ``item``; it (and any older item its arrival completes) gets the maximum
         priority once ready. The slot's old priority is dropped with the old item."""
         pos = state.ring.insert_pos
         ring_state = ring.add(state.ring, item)
         slots, became = nstep.newly_ready(ring_state.data, pos, ring_state.size, n_step)
         current = tree_fns.get(state.tree, slots)
-        fresh = leaf_values(state.max_priority)
+        fresh = leaf_values(state.max_priority, setting(hyper, "per_alpha"))
         is_new = jnp.arange(n_step) == 0
         values = jnp.where(became, fresh, jnp.where(is_new, 0.0, current))
         return state._replace(ring=ring_state, tree=tree_fns.update(state.tree, slots, values))
 
-    def sample(key: jax.Array, state: PrioritizedState, batch_size: int, step=0) -> BufferSample:
+    def sample(key: jax.Array, state: PrioritizedState, batch_size: int, step=0, hyper=None) -> BufferSample:
         """Stratified proportional sampling; ``step`` (updates done) sets β."""
         total = tree_fns.total(state.tree)
         u = stratified_uniforms(key, batch_size, dtype)
         targets = (jnp.arange(batch_size, dtype=dtype) + u) * (total / batch_size)
         slots = tree_fns.find(state.tree, targets)
         probs = tree_fns.get(state.tree, slots) / total
-        weights = jnp.power(state.ring.size.astype(dtype) * probs, -beta(step))
+        beta = beta_at(step, setting(hyper, "beta0_complement"), beta_steps, dtype)
+        weights = jnp.power(state.ring.size.astype(dtype) * probs, -beta)
         largest = jnp.max(weights)
         # XLA may divide by multiplying with a reciprocal; the largest weight stays exactly 1.
         weights = jnp.where(weights >= largest, 1.0, weights / largest)
         r = state.ring
-        experience = nstep.assemble(r.data, slots, r.insert_pos, r.size, n_step, gamma)
+        experience = nstep.assemble(r.data, slots, r.insert_pos, r.size, n_step,
+                                    setting(hyper, "gamma_powers"))
         return BufferSample(experience, slots, weights.astype(experience.reward.dtype))
 
-    def set_priorities(state: PrioritizedState, indices: jax.Array, priorities: jax.Array):
+    def set_priorities(state: PrioritizedState, indices: jax.Array, priorities: jax.Array, hyper=None):
         """Sets raw priorities ``p [B] >= 0`` of sampled slots (duplicates: the last wins;
         indices outside ``[0, capacity)`` are skipped).
 
@@ -143,7 +152,7 @@ def make_prioritized_buffer(
         p = jnp.asarray(priorities, dtype)
         valid = (indices >= 0) & (indices < capacity)
         return state._replace(
-            tree=tree_fns.update(state.tree, indices, leaf_values(p)),
+            tree=tree_fns.update(state.tree, indices, leaf_values(p, setting(hyper, "per_alpha"))),
             max_priority=jnp.maximum(state.max_priority, jnp.max(jnp.where(valid, p, 0.0))),
         )
 

@@ -28,14 +28,20 @@ def make_uniform_buffer(capacity: int, n_step: int = 1, gamma: float = 0.99) -> 
     """
     ring = make_ring_buffer(capacity)
     check_n_step(n_step, capacity)
+    default_powers = nstep.discount_powers(gamma, n_step)
 
-    def sample(key: jax.Array, state: RingState, batch_size: int, step=0) -> BufferSample:
+    def add(state: RingState, item, hyper=None) -> RingState:
+        del hyper  # nothing to weigh
+        return ring.add(state, item)
+
+    def sample(key: jax.Array, state: RingState, batch_size: int, step=0, hyper=None) -> BufferSample:
         del step  # no schedule in uniform sampling
+        powers = default_powers if hyper is None else hyper.gamma_powers
         ready = nstep.num_ready(state, n_step)
         # The draw is int64 under jax_enable_x64 (the float64 parity runs); slots are int32.
         ranks = jax.random.randint(key, (batch_size,), 0, jnp.maximum(ready, 1)).astype(jnp.int32)
         slots = nstep.ready_slots(state, ranks, n_step)
-        experience = nstep.assemble(state.data, slots, state.insert_pos, state.size, n_step, gamma)
+        experience = nstep.assemble(state.data, slots, state.insert_pos, state.size, n_step, powers)
         weights = jnp.ones((batch_size,), experience.reward.dtype)
         return BufferSample(experience, slots, weights)
 
@@ -47,7 +53,7 @@ def make_uniform_buffer(capacity: int, n_step: int = 1, gamma: float = 0.99) -> 
 
     return Buffer(
         init=ring.init,
-        add=ring.add,
+        add=add,
         sample=sample,
         can_sample=can_sample,
         num_ready=num_ready,
