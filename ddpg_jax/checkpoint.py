@@ -30,7 +30,8 @@ import jax
 import numpy as np
 
 FORMAT = "ddpg_jax.checkpoint"
-VERSION = 2
+# 3: a training run stores its observation as an array leaf, no longer in the header.
+VERSION = 3
 _HEADER = "__header__"
 _MAX_HEADER_BYTES = 64 * 2**20
 _NAME = re.compile(r"^step-(\d{10})\.npz$")

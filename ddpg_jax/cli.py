@@ -80,7 +80,7 @@ def _train(argv: list[str]) -> int:
     if known.resume and known.config:
         raise ValueError("--resume continues a run with its own config; allowed: no --config")
     if known.resume:
-        from ddpg_jax.loop import resume_config
+        from ddpg_jax.resume import resume_config
 
         base = resume_config(known.resume)
     else:
@@ -139,7 +139,7 @@ def _evaluate(argv: list[str]) -> int:
     import jax
 
     from ddpg_jax.evaluate import evaluate, render_video
-    from ddpg_jax.loop import load_run
+    from ddpg_jax.resume import load_run
 
     config, ts, state = load_run(args.run_dir, args.checkpoint)
     act = jax.jit(ts.agent.act)

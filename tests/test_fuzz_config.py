@@ -19,7 +19,8 @@ import ddpg_jax
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
 from ddpg_jax.envs import make_env
-from ddpg_jax.loop import TrainingDiverged, check_resources, train
+from ddpg_jax.loop import TrainingDiverged, train
+from ddpg_jax.resources import check_resources
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 NAMES = [f.name for f in dataclasses.fields(Config)]

@@ -26,7 +26,8 @@ from ddpg_jax.checkpoint import CheckpointError, list_checkpoints, load_checkpoi
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
 from ddpg_jax.evaluate import evaluate
-from ddpg_jax.loop import load_run, train
+from ddpg_jax.loop import train
+from ddpg_jax.resume import load_run
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 TOTAL = 1200
@@ -366,7 +367,7 @@ def test_checkpoint_holds_the_whole_run(reference):
     assert set(extra["metrics"]) == {"metrics.jsonl", "episodes.csv"}
     names = set(_arrays(path))
     for part in ("agent.actor_params", "agent.critic_target", "agent.actor_opt", "buffer.data",
-                 "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']"):
+                 "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']", "['obs']"):
         assert any(part in n for n in names), part
     config, ts, state = load_run(reference, path)
     assert int(state.env_steps) == 900

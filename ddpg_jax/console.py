@@ -1,0 +1,88 @@
+"""What a long command shows and hears on the terminal: a rich progress bar, and
+SIGINT/SIGTERM turned into a request to stop at the next safe point."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from typing import Any
+
+
+class Progress:
+    """A rich progress bar with the last episode return, the last evaluation and env
+    steps/s; with ``enabled=False`` it only prints ``log`` lines to stderr."""
+
+    def __init__(self, total: int, enabled: bool, start: int = 0):
+        self.enabled = enabled
+        if not enabled:
+            return
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+        from rich.progress import Progress as Bar
+
+        self.bar = Bar(
+            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]:>6.0f} steps/s"),
+            TextColumn("return {task.fields[ret]:>8.1f}"),
+            TextColumn("eval {task.fields[ev]:>8.1f}"),
+            TimeElapsedColumn(), TimeRemainingColumn(),
+            transient=False, console=None,
+        )
+        self.task = self.bar.add_task("train", total=total, completed=start, rate=0.0,
+                                      ret=float("nan"), ev=float("nan"))
+        self.bar.start()
+
+    def update(self, step: int, **fields: float) -> None:
+        if self.enabled:
+            self.bar.update(self.task, completed=step, **fields)
+
+    def log(self, message: str) -> None:
+        if self.enabled:
+            self.bar.console.log(message)
+        else:
+            print(message, file=sys.stderr, flush=True)
+
+    def stop(self) -> None:
+        if self.enabled:
+            self.bar.stop()
+
+
+class StopSignals:
+    """SIGINT/SIGTERM ask the loop to stop after the current step; a second one stops now.
+
+    ``signum`` is the first signal received (None until then). The handlers are
+    installed only in the main thread (Python's rule), never over an ignored signal
+    (``nohup``, or a shell's background job), and the previous ones are restored on
+    exit."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                if signal.getsignal(s) is not signal.SIG_IGN:
+                    self.previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            # Second signal: stop at once. Checkpoints are written to a temporary file
+            # and renamed, so whatever is cut short here cannot corrupt them.
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise SystemExit(128 + signum)
+        self.signum = signum
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)

@@ -1,0 +1,63 @@
+"""Memory estimates: sizes that cannot fit in this machine's memory are refused before
+any work starts, naming the field to shrink."""
+
+from __future__ import annotations
+
+import os
+
+from ddpg_jax.config import Config
+from ddpg_jax.envs import EnvSpec
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux's MemAvailable, else physical)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_resources(config: Config, spec: EnvSpec) -> None:
+    """Refuses a training run whose sizes cannot fit in memory, naming the field to shrink.
+
+    A rough upper estimate: the buffer, eight float32 copies of the parameters (online,
+    target, two Adam moments, gradients, updates, ...) and a dozen batch-sized
+    activations per hidden unit.
+
+    Raises:
+      ValueError: the estimate exceeds 80% of the available memory.
+    """
+    o, a = spec.obs_dim, spec.act_dim
+    hidden = config.hidden_sizes
+
+    def mlp(n_in: int, n_out: int) -> int:
+        sizes = (n_in, *hidden, n_out)
+        return sum(i * j + j for i, j in zip(sizes[:-1], sizes[1:], strict=True))
+
+    parts = {
+        # Per slot: obs, action, reward, next_obs, terminated, episode_end, and for
+        # prioritized replay about 8/7 sum-tree nodes (rounded up to 2).
+        "buffer_size": 4 * config.buffer_size * (2 * o + a + 3 + 2 * (config.buffer == "prioritized")),
+        "hidden_sizes": 4 * 8 * (mlp(o, a) + mlp(o + a, 1)),
+        "batch_size": 4 * 12 * config.batch_size * (sum(hidden) + o + a),
+    }
+    available = available_memory()
+    if available is None:
+        return
+    total = sum(parts.values())
+    if total > 0.8 * available:
+        field = max(parts, key=parts.get)
+        value = getattr(config, field)
+        shown = list(value) if isinstance(value, tuple) else value
+        raise ValueError(
+            f"{field}={str(shown)[:60]} is invalid: the run would need about {total / 2**30:.1f} "
+            f"GiB of memory (obs_dim {o}, act_dim {a}), {available / 2**30:.1f} GiB are available; "
+            "allowed: a smaller buffer_size, hidden_sizes or batch_size"
+        )
