@@ -36,7 +36,7 @@ from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.resources import check_resources
 from ddpg_jax.resume import Counters, ResumePoint, resume_point, save_point
-from ddpg_jax.rundir import CHECKPOINT_DIR, default_run_dir, prepare_run_dir
+from ddpg_jax.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog
 from ddpg_jax.train_step import HEALTH_FIELDS, TrainStep, make_train_step
 
@@ -74,7 +74,8 @@ def train(
     Args:
       config: the run's config.
       run_dir: where to write (default ``runs/{env_id}-seed{seed}``).
-      overwrite: replace an earlier run's files in ``run_dir``.
+      overwrite: replace an earlier run's files in ``run_dir`` (never those of a run that
+        is still going: the run directory's lock refuses it).
       resume: continue the run in ``run_dir`` from its newest checkpoint; ``config`` may
         differ from the run's only in ``resume.RESUME_MUTABLE`` (e.g. a larger
         ``total_steps``).
@@ -85,7 +86,8 @@ def train(
       The final evaluation (as in ``eval.json``) plus ``steps_per_second``.
 
     Raises:
-      ValueError: a bad config, run directory or checkpoint (``CheckpointError``).
+      ValueError: a bad config, run directory or checkpoint (``CheckpointError``), or a
+        run directory another process is writing (``rundir.RunDirBusy``).
       TrainingInterrupted: SIGINT/SIGTERM; the checkpoint was written first.
       TrainingDiverged: a non-finite loss, action or parameter; the newest checkpoint is
         the last good one.
@@ -97,16 +99,17 @@ def train(
         check_resources(config, spec)
         run_dir = Path(run_dir or default_run_dir(config))
         ts = make_train_step(config, spec.obs_dim, spec.act_dim)
-        if resume:
-            start = resume_point(run_dir, config, ts, spec, env)
-        else:
-            run_dir, start = prepare_run_dir(run_dir, overwrite), None
-        (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-        if progress is None:
-            progress = sys.stderr.isatty() and not quiet
-        run = _Run(config, env, spec, ts, run_dir, start, Progress(
-            config.total_steps, progress, start.counters.step if start else 0), quiet)
-        return run.train()
+        with lock_run_dir(run_dir, create=not resume):  # held until the last file is written
+            if resume:
+                start = resume_point(run_dir, config, ts, spec, env)
+            else:
+                run_dir, start = prepare_run_dir(run_dir, overwrite), None
+            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+            if progress is None:
+                progress = sys.stderr.isatty() and not quiet
+            run = _Run(config, env, spec, ts, run_dir, start, Progress(
+                config.total_steps, progress, start.counters.step if start else 0), quiet)
+            return run.train()
     finally:
         env.close()
 
