@@ -2,9 +2,9 @@
 
 A checkpoint stores every leaf of a state pytree under its key path, with the config, a
 format version and JSON-able metadata (step counters, the environment's RNG state, ...)
-in a JSON header. It is written to a temporary file in the same directory, flushed to
-disk, then renamed over the target, so a reader sees either the old file or the new
-one, never half of one.
+in a JSON header. It is written atomically (``atomic.atomic_open``: a temporary file in
+the same directory, synced, then renamed over the target), so a reader sees either the
+old file or the new one, never half of one.
 
 Loading needs a template pytree (built from the config). It reads the archive with
 ``zipfile`` and numpy's ``.npy`` header parser, checks every member's name, shape and
@@ -19,15 +19,15 @@ below list, prune and clean that directory.
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
+
+from ddpg_jax.atomic import atomic_open
 
 FORMAT = "ddpg_jax.checkpoint"
 # 3: a training run stores its observation as an array leaf, no longer in the header.
@@ -52,19 +52,6 @@ def _flatten(tree: Any) -> dict[str, np.ndarray]:
     return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
 
 
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # e.g. platforms without directory handles
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def save_checkpoint(path: str | Path, state: Any, config: dict[str, Any], extra: dict | None = None) -> Path:
     """Writes ``state`` (a pytree of arrays) atomically to ``path``.
 
@@ -79,18 +66,8 @@ def save_checkpoint(path: str | Path, state: Any, config: dict[str, Any], extra:
     arrays = _flatten(state)
     header = {"format": FORMAT, "version": VERSION, "config": config, "extra": extra or {}}
     arrays[_HEADER] = np.frombuffer(json.dumps(header).encode(), np.uint8)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)  # make the rename itself durable
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **arrays)
     return path
 
 
@@ -244,6 +221,24 @@ def list_checkpoints(directory: str | Path) -> list[tuple[int, Path]]:
         if m and p.is_file():
             found.append((int(m.group(1)), p))
     return sorted(found)
+
+
+def check_checkpoint_dir(directory: str | Path) -> None:
+    """Refuses a ``directory`` where a checkpoint could not be written: an entry named
+    like a checkpoint that is not a file (a later write of that step would fail).
+
+    Raises:
+      CheckpointError: naming the entry.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return
+    for p in sorted(directory.iterdir()):
+        if _NAME.match(p.name) and not p.is_file():
+            raise CheckpointError(
+                f"{str(p)!r} is named like a checkpoint but is not a file; allowed: remove it "
+                "(the run would fail when it writes that checkpoint)"
+            )
 
 
 def prune_checkpoints(directory: str | Path, keep: int) -> None:

@@ -15,12 +15,13 @@ import dataclasses
 import io
 import json
 import sys
+import traceback
 from pathlib import Path
 from typing import Annotated
 
 import tyro
 
-from ddpg_jax.config import Config
+from ddpg_jax.config import MAX_EVAL_EPISODES, UINT32_MAX, Config
 
 COMMANDS = {
     "train": "train DDPG and write a run directory",
@@ -46,6 +47,13 @@ class TrainArgs:
     """Continue the run in this directory from its newest checkpoint, with its config; only --total-steps, --checkpoint-every and --keep-checkpoints may change."""
     progress: bool = True
     """Show a progress bar when stderr is a terminal."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one ValueError line (no usage block)."""
+
+    def error(self, message: str):
+        raise ValueError(f"{message} (see {self.prog} --help)")
 
 
 def _one_line(box: str) -> str:
@@ -102,6 +110,7 @@ def _train(argv: list[str]) -> int:
         TrainingInterrupted,
         train,
     )
+    from ddpg_jax.rundir import default_run_dir
 
     try:
         result = train(
@@ -112,6 +121,10 @@ def _train(argv: list[str]) -> int:
         print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --resume "
               f"{e.run_dir}", file=sys.stderr)
         return e.exit_code
+    except (KeyboardInterrupt, SystemExit) as e:  # a second signal: stopped at once
+        print(f"ddpg-jax train: {_stopped_at_once(run_dir or default_run_dir(args.cfg))}",
+              file=sys.stderr)
+        return 130 if isinstance(e, KeyboardInterrupt) else e.code
     except TrainingDiverged as e:
         print(f"ddpg-jax train: error: {e}", file=sys.stderr)
         return 1
@@ -124,8 +137,20 @@ def _train(argv: list[str]) -> int:
     return 0
 
 
+def _stopped_at_once(run_dir: Path) -> str:
+    """The line for a run stopped by a second signal: where it can be resumed from."""
+    from ddpg_jax.checkpoint import list_checkpoints
+    from ddpg_jax.rundir import CHECKPOINT_DIR
+
+    found = list_checkpoints(Path(run_dir) / CHECKPOINT_DIR)
+    if not found:
+        return "interrupted at once (a second signal); no checkpoint was written"
+    return (f"interrupted at once (a second signal); the newest checkpoint is {found[-1][1].name} "
+            f"(step {found[-1][0]}); continue with: ddpg-jax train --resume {run_dir}")
+
+
 def _evaluate(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"])
+    parser = _Parser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"])
     parser.add_argument("run_dir", type=Path, help="a run directory written by `ddpg-jax train`")
     parser.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
     parser.add_argument("--eval-seed", type=int, default=None, help="episode i starts from reset(seed=S+i) (default: the run's eval_seed)")
@@ -133,12 +158,17 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
     args = parser.parse_args(argv)
-    if args.episodes is not None and args.episodes < 1:
-        raise ValueError(f"episodes={args.episodes!r} is invalid; allowed: an integer >= 1")
+    _check_range("episodes", args.episodes, 1, MAX_EVAL_EPISODES)
+    _check_range("eval_seed", args.eval_seed, 0, UINT32_MAX)
+    if args.video:
+        _check_video(args.video)
 
     import jax
 
+    from ddpg_jax.console import Progress
+    from ddpg_jax.envs import make_env
     from ddpg_jax.evaluate import evaluate, render_video
+    from ddpg_jax.resources import check_eval_resources
     from ddpg_jax.resume import load_run
 
     config, ts, state = load_run(args.run_dir, args.checkpoint)
@@ -149,11 +179,21 @@ def _evaluate(argv: list[str]) -> int:
 
     episodes = args.episodes or config.eval_episodes
     seed = config.eval_seed if args.eval_seed is None else args.eval_seed
-    result = evaluate(policy, config.env_id, episodes, seed)
+    env, spec = make_env(config.env_id)
+    env.close()
+    check_eval_resources(episodes, spec)
+    limit = env.spec.max_episode_steps if env.spec else None
+    bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
+                   fields=())
+    try:
+        result = evaluate(policy, config.env_id, episodes, seed,
+                          progress=lambda n: bar.update(n))
+    finally:
+        bar.stop()
     if args.video:
         result["video"] = str(render_video(policy, config.env_id, args.video, seed=seed))
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(result, indent=2, allow_nan=False))
     else:
         print(f"{config.env_id}, {episodes} episodes from seed {seed}")
         for key in ("mean_return", "std_return", "upright_share", "mean_abs_torque", "mean_steps"):
@@ -164,22 +204,38 @@ def _evaluate(argv: list[str]) -> int:
     return 0
 
 
+def _check_range(name: str, value: int | None, low: int, high: int) -> None:
+    if value is not None and not low <= value <= high:
+        raise ValueError(f"{name}={value!r} is invalid; allowed: an integer in [{low}, {high}]")
+
+
+def _check_video(path: Path) -> None:
+    """The video's suffix and that its file can be written, before the evaluation runs."""
+    from ddpg_jax.atomic import check_writable
+
+    if path.suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"video={str(path)!r} has suffix {path.suffix!r}; allowed: '.gif' or '.mp4'")
+    check_writable(path)
+
+
 def _plot(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="ddpg-jax plot", description=COMMANDS["plot"])
+    parser = _Parser(prog="ddpg-jax plot", description=COMMANDS["plot"])
     parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
     parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes")
     args = parser.parse_args(argv)
     if args.window < 1:
         raise ValueError(f"window={args.window!r} is invalid; allowed: an integer >= 1")
-    from ddpg_jax.plotting import plot_runs
+    from ddpg_jax.atomic import check_writable
+    from ddpg_jax.plotting import plot_path, plot_runs
 
+    check_writable(plot_path(args.out))  # before reading the runs
     print(f"wrote {plot_runs(args.run_dirs, args.out, window=args.window)}")
     return 0
 
 
 def _parity(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ddpg-jax parity", description=COMMANDS["parity"] + " (needs torch). Exit status 1 "
         "when a tolerance is broken.")
     parser.add_argument("--steps", type=int, default=100, help="updates to run; the table shows the differences after 0, 1 and N (default 100)")
@@ -200,7 +256,8 @@ def _parity(argv: list[str]) -> int:
     overrides = {"buffer": args.buffer, "n_step": args.n_step}
     config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
     report = run_parity(config, steps=args.steps, dtype=args.dtype, run_steps=args.run)
-    print(json.dumps(report.to_dict(), indent=2) if args.json else format_report(report))
+    print(json.dumps(report.to_dict(), indent=2, allow_nan=False) if args.json
+          else format_report(report))
     return 0 if report.ok else 1
 
 
@@ -208,6 +265,32 @@ def _usage() -> str:
     lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)", "", "commands:"]
     lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines)
+
+
+# The innermost library call an OSError came from -> the operation, for its one line.
+_OPERATIONS = {"mkdir": "create the directory", "open": "open", "read_text": "read",
+               "read_bytes": "read", "write_text": "write", "write_bytes": "write",
+               "unlink": "remove", "rmtree": "remove", "replace": "rename", "rename": "rename",
+               "iterdir": "list", "stat": "read", "lock_run_dir": "lock", "write": "write",
+               "flush": "write", "sync": "write", "truncate": "truncate"}
+
+
+def _os_error(e: OSError) -> str:
+    """One line for an OSError: the operation, the path and the system's reason."""
+    notes = [n for n in getattr(e, "__notes__", ()) if n.startswith("operation: ")]
+    if notes:  # set by ddpg_jax.atomic
+        operation = notes[-1].removeprefix("operation: ")
+    else:
+        names = [f.name for f in traceback.extract_tb(e.__traceback__)]
+        operation = next((_OPERATIONS[n] for n in reversed(names) if n in _OPERATIONS), "use")
+    where = f" {e.filename!r}" if e.filename is not None else ""
+    if getattr(e, "filename2", None) is not None:
+        where += f" to {e.filename2!r}"
+    return f"cannot {operation}{where}: {e.strerror or e}"
+
+
+def _first_line(e: Exception) -> str:
+    return str(e).splitlines()[0] if str(e) else type(e).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -223,8 +306,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return handlers[command](rest)
     except ValueError as e:  # config, environment, run-dir and checkpoint errors
-        print(f"ddpg-jax {command}: error: {e}", file=sys.stderr)
-        return 2
+        print(f"ddpg-jax {command}: error: {_first_line(e)}", file=sys.stderr)
+        return getattr(e, "exit_code", 2)
+    except OSError as e:  # permission, read-only file system, full disk, not a directory
+        print(f"ddpg-jax {command}: error: {_os_error(e)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"ddpg-jax {command}: interrupted", file=sys.stderr)
         return 130

@@ -25,6 +25,7 @@ BufferKind = Literal["uniform", "prioritized"]
 INT32_MAX = 2**31 - 1
 UINT32_MAX = 2**32 - 1
 FLOAT32_MAX = 3.4028234663852886e38
+FLOAT32_TINY = 1.1754943508222875e-38  # float32's smallest normal number
 SEED_FIELDS = ("seed", "eval_seed")
 MAX_EVAL_EPISODES = 10_000
 
@@ -264,9 +265,28 @@ def _check_replay(cfg: Config) -> None:
         _fail(cfg, "per_beta0", "a number in [0, 1]")
     if not cfg.per_beta_steps >= 1:
         _fail(cfg, "per_beta_steps", "an integer >= 1")
-    if not cfg.per_eps > 0.0:
-        # A priority of 0 is never drawn again, so its TD error could never be refreshed.
-        _fail(cfg, "per_eps", "a number > 0")
+    if not cfg.per_eps >= FLOAT32_TINY:
+        # A priority of 0 is never drawn again, so its TD error could never be refreshed;
+        # a smaller ε is 0 (or subnormal) in float32.
+        _fail(cfg, "per_eps", f"a number >= {FLOAT32_TINY:.4g} (float32's smallest normal)")
+    alpha_max = _per_alpha_max(cfg.per_eps, cfg.buffer_size)
+    if cfg.per_alpha > alpha_max:
+        _fail(cfg, "per_alpha", f"a number in [0, {alpha_max:.4g}] (for per_eps={cfg.per_eps:g}: "
+              "the smallest priority per_eps^per_alpha must stay a normal float32, and the sum "
+              "tree's leaves below its cap)")
+
+
+def _per_alpha_max(per_eps: float, buffer_size: int) -> float:
+    """The largest α at which the smallest priority ``ε^α`` is representable in the sum
+    tree: at least float32's smallest normal (else an item with |δ| ≈ 0 can never be drawn
+    again, and with α = 1e30 almost none can), and below the leaf cap
+    ``FLOAT32_MAX / (2 · buffer_size)`` (else every leaf saturates and PER is uniform)."""
+    log_eps = math.log(per_eps)
+    if log_eps < 0:
+        return math.log(FLOAT32_TINY) / log_eps
+    if log_eps > 0:
+        return math.log(FLOAT32_MAX / (2 * buffer_size)) / log_eps
+    return math.inf
 
 
 def _positive(cfg: Config, *names: str) -> None:

@@ -8,12 +8,28 @@ import sys
 import threading
 from typing import Any
 
+# The training bar's fields: (column format, field, initial value).
+TRAIN_FIELDS = (
+    ("{task.fields[rate]:>6.0f} steps/s", "rate", 0.0),
+    ("return {task.fields[ret]:>8.1f}", "ret", float("nan")),
+    ("eval {task.fields[ev]:>8.1f}", "ev", float("nan")),
+)
+
 
 class Progress:
-    """A rich progress bar with the last episode return, the last evaluation and env
-    steps/s; with ``enabled=False`` it only prints ``log`` lines to stderr."""
+    """A rich progress bar (by default with the last episode return, the last evaluation
+    and env steps/s); with ``enabled=False`` it only prints ``log`` lines to stderr.
 
-    def __init__(self, total: int, enabled: bool, start: int = 0):
+    Args:
+      total: the count at the end (None: unknown).
+      enabled: show the bar.
+      start: the count at the start.
+      label: the bar's name.
+      fields: ``(column format, field, initial value)`` of the extra columns.
+    """
+
+    def __init__(self, total: int | None, enabled: bool, start: int = 0, label: str = "train",
+                 fields: tuple[tuple[str, str, float], ...] = TRAIN_FIELDS):
         self.enabled = enabled
         if not enabled:
             return
@@ -27,15 +43,13 @@ class Progress:
         from rich.progress import Progress as Bar
 
         self.bar = Bar(
-            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]:>6.0f} steps/s"),
-            TextColumn("return {task.fields[ret]:>8.1f}"),
-            TextColumn("eval {task.fields[ev]:>8.1f}"),
+            TextColumn(f"[bold]{label}"), BarColumn(), MofNCompleteColumn(),
+            *(TextColumn(fmt) for fmt, _, _ in fields),
             TimeElapsedColumn(), TimeRemainingColumn(),
             transient=False, console=None,
         )
-        self.task = self.bar.add_task("train", total=total, completed=start, rate=0.0,
-                                      ret=float("nan"), ev=float("nan"))
+        self.task = self.bar.add_task(label, total=total, completed=start,
+                                      **{name: value for _, name, value in fields})
         self.bar.start()
 
     def update(self, step: int, **fields: float) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ddpg_jax.atomic import atomic_path
 from ddpg_jax.envs import make_env, pendulum_angle, scale_action
 
 UPRIGHT_RAD = np.pi / 18  # 10°
@@ -21,7 +22,8 @@ UPRIGHT_RAD = np.pi / 18  # 10°
 Policy = Callable[[np.ndarray], np.ndarray]  # obs [N, obs_dim] -> action [N, act_dim] in [-1, 1]
 
 
-def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int) -> dict[str, Any]:
+def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
+             progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Runs ``episodes`` deterministic episodes and returns the metrics.
 
     Args:
@@ -29,6 +31,8 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int) -> dict
       env_id: the Gymnasium id.
       episodes: number of episodes.
       eval_seed: episode ``i`` starts from ``reset(seed=eval_seed + i)``.
+      progress: called after each time step with the environment steps run so far
+        (over all episodes).
 
     Returns:
       ``mean_return``, ``std_return``, ``returns`` (per episode), ``mean_steps``,
@@ -57,6 +61,8 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int) -> dict
             obs[i] = next_obs
             if terminated or truncated:
                 active[i] = False
+        if progress is not None:
+            progress(int(steps.sum()))
     for env in envs:
         env.close()
     result: dict[str, Any] = {
@@ -106,7 +112,8 @@ def render_video(
 ) -> Path:
     """Renders one deterministic episode to a GIF or MP4 (by the suffix of ``path``).
 
-    Uses ``render_mode="rgb_array"``, so no display is needed.
+    Uses ``render_mode="rgb_array"``, so no display is needed; the file is written
+    atomically.
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -127,8 +134,9 @@ def render_video(
         done = terminated or truncated
     env.close()
     path.parent.mkdir(parents=True, exist_ok=True)
-    if suffix == ".gif":
-        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
-    else:
-        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
+    with atomic_path(path, suffix=".tmp" + suffix) as tmp:  # imageio picks the format by suffix
+        if suffix == ".gif":
+            imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0)
+        else:
+            imageio.mimsave(tmp, frames, fps=fps, macro_block_size=1)
     return path

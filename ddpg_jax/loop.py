@@ -28,6 +28,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from ddpg_jax.atomic import write_atomic
 from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress, StopSignals
@@ -35,7 +36,7 @@ from ddpg_jax.envs import EnvSpec, EnvStep, can_snapshot_mid_episode, make_env, 
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.resources import check_resources
-from ddpg_jax.resume import Counters, ResumePoint, resume_point, save_point
+from ddpg_jax.resume import Counters, ResumePoint, non_finite_parts, resume_point, save_point
 from ddpg_jax.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog
 from ddpg_jax.train_step import HEALTH_FIELDS, TrainStep, make_train_step
@@ -104,7 +105,7 @@ def train(
                 start = resume_point(run_dir, config, ts, spec, env)
             else:
                 run_dir, start = prepare_run_dir(run_dir, overwrite), None
-            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+            write_atomic(run_dir / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
             if progress is None:
                 progress = sys.stderr.isatty() and not quiet
             run = _Run(config, env, spec, ts, run_dir, start, Progress(
@@ -261,9 +262,7 @@ class _Run:
             name = min(first, key=first.get)
             where, what = first[name], f"{name} is non-finite"
         else:
-            # On the host (zero-copy on CPU): no extra compilation, and cheap at this rate.
-            bad = [name for name, part in state.agent._asdict().items()
-                   if not all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(part))]
+            bad = non_finite_parts(state)  # cheap at this rate
             if not bad:
                 return
             where, what = step, f"{bad[0]} hold non-finite values (found at the check)"
@@ -291,7 +290,7 @@ class _Run:
             [e["step"] for e in c.evals], [e["mean_return"] for e in c.evals]
         )
         final["best_mean_return"] = max(e["mean_return"] for e in c.evals)
-        (run_dir / "eval.json").write_text(json.dumps(final, indent=2) + "\n")
+        write_atomic(run_dir / "eval.json", json.dumps(final, indent=2, allow_nan=False) + "\n")
         plot_runs([run_dir], run_dir / "rewards.png")
         steady = seconds - loop_eval_seconds - self.first_step_seconds
         steps = c.step - self.start_step
@@ -304,5 +303,5 @@ class _Run:
             "note": "steps_per_second: env steps/s of the loop after the first (compiling) step, "
                     "evaluations excluded; of the last part only when the run was resumed",
         }
-        (run_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
+        write_atomic(run_dir / "timing.json", json.dumps(timing, indent=2, allow_nan=False) + "\n")
         return {**final, "steps_per_second": timing["steps_per_second"], "run_dir": str(run_dir)}

@@ -1,5 +1,5 @@
 """Memory estimates: sizes that cannot fit in this machine's memory are refused before
-any work starts, naming the field to shrink."""
+any work starts, naming the field or flag to shrink."""
 
 from __future__ import annotations
 
@@ -60,4 +60,25 @@ def check_resources(config: Config, spec: EnvSpec) -> None:
             f"{field}={str(shown)[:60]} is invalid: the run would need about {total / 2**30:.1f} "
             f"GiB of memory (obs_dim {o}, act_dim {a}), {available / 2**30:.1f} GiB are available; "
             "allowed: a smaller buffer_size, hidden_sizes or batch_size"
+        )
+
+
+# An evaluation keeps one environment per episode: a classic-control one holds ~6 KiB
+# (measured with Pendulum-v1); this leaves room for larger ones.
+EVAL_BYTES_PER_EPISODE = 64 * 2**10
+
+
+def check_eval_resources(episodes: int, spec: EnvSpec) -> None:
+    """Refuses an evaluation of ``episodes`` lockstep episodes that cannot fit in memory.
+
+    Raises:
+      ValueError: naming ``episodes``.
+    """
+    total = episodes * (EVAL_BYTES_PER_EPISODE + 8 * 8 * (spec.obs_dim + spec.act_dim))
+    available = available_memory()
+    if available is not None and total > 0.8 * available:
+        raise ValueError(
+            f"episodes={episodes} is invalid: the evaluation would need about "
+            f"{total / 2**30:.1f} GiB of memory, {available / 2**30:.1f} GiB are available; "
+            "allowed: fewer episodes"
         )

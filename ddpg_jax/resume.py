@@ -25,6 +25,7 @@ import numpy as np
 
 from ddpg_jax.checkpoint import (
     CheckpointError,
+    check_checkpoint_dir,
     checkpoint_path,
     corrupt,
     list_checkpoints,
@@ -36,7 +37,7 @@ from ddpg_jax.checkpoint import (
 )
 from ddpg_jax.config import Config
 from ddpg_jax.envs import EnvSpec, env_snapshot, make_env, restore_env
-from ddpg_jax.rundir import CHECKPOINT_DIR
+from ddpg_jax.rundir import CHECKPOINT_DIR, FINAL_FILES
 from ddpg_jax.runlog import rewind
 from ddpg_jax.train_step import TrainState, TrainStep, make_train_step
 
@@ -46,6 +47,19 @@ RESUME_MUTABLE = ("total_steps", "checkpoint_every", "keep_checkpoints")
 # The observation as the train step takes it (``pack`` casts to float32): the resumed
 # run computes exactly what the first one did.
 OBS_DTYPE = np.float32
+
+
+class NonFiniteParameters(CheckpointError):
+    """A checkpoint whose parameters are not all finite (training never saves one)."""
+
+    exit_code = 1  # a wrong result refused, not a usage error
+
+
+def non_finite_parts(state: TrainState) -> list[str]:
+    """The parts of ``state.agent`` (``actor_params``, ``critic_opt``, ...) that hold a
+    non-finite value; read on the host (zero-copy on CPU, no compilation)."""
+    return [name for name, part in state.agent._asdict().items()
+            if not all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(part))]
 
 
 @dataclasses.dataclass
@@ -216,12 +230,18 @@ def resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSpec,
 
     Raises:
       ValueError: no run to resume, a bad or mismatched checkpoint (``CheckpointError``),
-        metrics files that differ from what the checkpoint recorded, or a finished run.
+        metrics files that differ from what the checkpoint recorded, an entry named like a
+        checkpoint that is not a file, or a finished run (all of ``FINAL_FILES`` written).
     """
     if not run_dir.is_dir():
         raise ValueError(f"run_dir={str(run_dir)!r} does not exist; nothing to resume")
     point = _load_resume_point(run_dir, config, ts, spec, env)
-    if point.counters.step == config.total_steps and (run_dir / "eval.json").exists():
+    check_checkpoint_dir(run_dir / CHECKPOINT_DIR)
+    # A run that died after its last checkpoint (writing its outputs) is not finished:
+    # resuming it repeats the final evaluation and writes the outputs.
+    if point.counters.step == config.total_steps and all(
+        (run_dir / name).is_file() for name in FINAL_FILES
+    ):
         raise ValueError(
             f"run_dir={str(run_dir)!r} has finished its total_steps={config.total_steps}; "
             "allowed: --resume with a larger --total-steps"
@@ -249,7 +269,8 @@ def load_run(run_dir: str | Path, checkpoint: str | Path | None = None) -> tuple
     """Loads a run's config and checkpointed state (by default its newest checkpoint).
 
     Raises:
-      ValueError: a missing or invalid ``config.json``, or a bad checkpoint.
+      ValueError: a missing or invalid ``config.json``, or a bad checkpoint; one with
+        non-finite parameters is ``NonFiniteParameters``.
     """
     run_dir = Path(run_dir)
     config_path = run_dir / "config.json"
@@ -270,4 +291,10 @@ def load_run(run_dir: str | Path, checkpoint: str | Path | None = None) -> tuple
     ts = make_train_step(config, spec.obs_dim, spec.act_dim)
     tree, header = load_checkpoint(checkpoint, template(ts, spec))
     _same_run(header["config"], config, Path(checkpoint))
+    bad = non_finite_parts(tree["state"])
+    if bad:
+        raise NonFiniteParameters(
+            f"checkpoint {str(checkpoint)!r} holds non-finite values in {bad[0]}; "
+            "allowed: a checkpoint with finite parameters (training never writes another)"
+        )
     return config, ts, jax.device_put(tree["state"])
