@@ -193,6 +193,8 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
+    # Still resumable, and the last line says how.
+    assert err.strip().splitlines()[-1].endswith(f"continue with: ddpg-jax train --resume {run_dir}"), err
     _whole(ckpt_dir)
 
     proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
