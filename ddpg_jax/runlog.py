@@ -158,7 +158,7 @@ def read_metrics(path: str | Path) -> list[dict[str, Any]]:
     """Reads ``metrics.jsonl`` (a file or its run directory).
 
     Raises:
-      ValueError: the file is missing or a line is not JSON (its number is named).
+      ValueError: the file is missing or a line is not UTF-8 JSON (its number is named).
     """
     path = Path(path)
     if path.is_dir():
@@ -166,12 +166,12 @@ def read_metrics(path: str | Path) -> list[dict[str, Any]]:
     if not path.exists():
         raise ValueError(f"{str(path)!r} does not exist")
     records = []
-    with path.open(encoding="utf-8") as f:
-        for n, line in enumerate(f, start=1):
-            if not line.strip():
+    with path.open("rb") as f:
+        for n, raw in enumerate(f, start=1):
+            if not raw.strip():
                 continue
             try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
+                records.append(json.loads(raw.decode("utf-8")))
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
                 raise ValueError(f"{str(path)!r} line {n} is not valid JSON (truncated file?)") from None
     return records

@@ -9,7 +9,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from ddpg_jax.cli import main
@@ -58,8 +58,9 @@ damages = st.lists(
               st.floats(0, 1), st.binary(min_size=1, max_size=64)),
     max_size=2,
 )
-numbers = st.one_of(st.integers(-3, 3), st.sampled_from([2**31, 10**9, 2**32, 2**40]),
-                    st.sampled_from(["x", "1.5", "", "nan", "-0"]))
+# Half of them valid, so that cases run to the end too.
+numbers = st.one_of(st.integers(1, 3), st.integers(0, 3), st.integers(-3, 3),
+                    st.sampled_from([2**31, 10**9, 2**32, 2**40, "x", "1.5", "", "nan", "-0"]))
 out_names = st.sampled_from(["p.png", "p.pdf", "p", "p.xyz", "file/p.png", "d/e/p.svg", "v.gif",
                              "v.mp4", "v.txt", "file/v.gif"])
 
@@ -73,6 +74,7 @@ def _check(argv: list[str], command: str, inputs: Path, capsys) -> None:
     before = _hashes(inputs)
     code = main(argv)  # a traceback would be an exception here
     err = capsys.readouterr().err
+    event(f"exit {code}")  # --hypothesis-show-statistics: how many cases ran to the end
     if code != 0:
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"ddpg-jax {command}: error: "), (argv, err)
@@ -97,7 +99,7 @@ def _flag(name: str, value) -> list[str]:
 
 
 @settings(max_examples=25, deadline=None)
-@given(damage=damages, episodes=st.one_of(st.none(), numbers), seed=st.one_of(st.none(), numbers),
+@given(damage=damages, episodes=st.one_of(st.none(), numbers), seed=st.one_of(st.none(), st.none(), numbers),
        checkpoint=st.sampled_from([None, "checkpoints/step-0000000200.npz", "metrics.jsonl",
                                    "checkpoints", "nope.npz"]),
        video=st.one_of(st.none(), out_names), as_json=st.booleans())
