@@ -1,10 +1,14 @@
 """``ddpg-jax``: a thin command line over the library.
 
 Each subcommand parses its arguments, calls one library function and prints. Invalid
-input (a config value, an environment, a run directory, a checkpoint) ends with one
-line on stderr that names what is wrong, and exit status 2; no traceback. A training
-run stopped by SIGINT/SIGTERM writes a checkpoint and exits 130/143; one that diverges
-(a non-finite loss, action or parameter) exits 1.
+input (a flag, a config value, an environment, a run directory, a checkpoint, a run
+directory another ``train`` is writing) ends with one line on stderr that names what is
+wrong, and exit status 2; an operating-system error (permission, read-only file system,
+full disk, not a directory) with one line naming the operation and the path, and exit
+status 1; no traceback. A training run stopped by SIGINT/SIGTERM writes a checkpoint and
+exits 130/143; one that diverges (a non-finite loss, action or parameter), and an
+evaluation of a checkpoint with non-finite parameters, exit 1. Output paths are checked
+before the work starts, and printed JSON is strict (no NaN).
 """
 
 from __future__ import annotations

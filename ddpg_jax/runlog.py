@@ -11,6 +11,7 @@ checkpoint, so a resumed run appends to the files as if it had never stopped.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -46,9 +47,32 @@ class _Appender:
 
     def write(self, text: str) -> None:
         data = text.encode("utf-8")
-        self.file.write(data)
+        with self._named():
+            self.file.write(data)
         self.sha.update(data)
         self.size += len(data)
+
+    def flush(self, sync: bool = False) -> None:
+        with self._named():
+            self.file.flush()
+            if sync:
+                os.fsync(self.file.fileno())
+
+    def close(self) -> None:
+        with self._named():
+            self.file.close()
+
+    @contextlib.contextmanager
+    def _named(self):
+        """An OSError here (a full disk) names this file, which a file object's does not."""
+        try:
+            yield
+        except OSError as e:
+            if e.filename is not None or e.errno is None:
+                raise
+            out = type(e)(e.errno, e.strerror, str(self.path))
+            out.add_note("operation: write")
+            raise out from None
 
     def position(self) -> dict[str, Any]:
         return {"bytes": self.size, "sha256": self.sha.hexdigest()}
@@ -77,18 +101,19 @@ class RunLog:
         return {"metrics.jsonl": self._jsonl.position(), "episodes.csv": self._csv.position()}
 
     def flush(self) -> None:
-        self._jsonl.file.flush()
-        self._csv.file.flush()
+        self._jsonl.flush()
+        self._csv.flush()
 
     def sync(self) -> None:
         """Flushes and forces the files to disk (before a checkpoint vouches for them)."""
-        self.flush()
-        for f in (self._jsonl.file, self._csv.file):
-            os.fsync(f.fileno())
+        self._jsonl.flush(sync=True)
+        self._csv.flush(sync=True)
 
     def close(self) -> None:
-        self._jsonl.file.close()
-        self._csv.file.close()
+        try:
+            self._jsonl.close()
+        finally:
+            self._csv.close()
 
     def __enter__(self) -> RunLog:
         return self

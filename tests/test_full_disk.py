@@ -1,6 +1,6 @@
-"""A full disk at each write point of a run's end: the last good checkpoint stays whole,
-the CLI prints one line, and once space returns ``--resume`` finishes the run with the
-files of a run that never failed, byte for byte.
+"""A full disk at each write point of a run's end (and at one checkpoint mid-run): the
+last good checkpoint stays whole, the CLI prints one line, and once space returns
+``--resume`` finishes the run with the files of a run that never failed, byte for byte.
 
 The disk fills (``ENOSPC``) when the temporary of one output is synced, as a real full
 disk fails a write or its ``fsync``; every other file is written as usual.
@@ -56,6 +56,7 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.parametrize("target, newest", [
+    ("checkpoints/step-0000000600.npz", 300),  # mid-run, for comparison
     ("checkpoints/step-0000001000.npz", 900),
     ("eval.json", 1000),
     ("rewards.png", 1000),
