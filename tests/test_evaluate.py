@@ -40,3 +40,22 @@ def test_render_gif(tmp_path):
     assert path.stat().st_size > 10_000
     with pytest.raises(ValueError, match="allowed: '.gif' or '.mp4'"):
         render_video(_zero, "Pendulum-v1", tmp_path / "p.avi")
+
+
+def test_progress_counts_environment_steps():
+    seen = []
+    result = evaluate(_zero, "Pendulum-v1", 2, eval_seed=0, progress=seen.append)
+    assert seen == sorted(seen) and seen[-1] == 400 and len(seen) == 200
+    assert result == evaluate(_zero, "Pendulum-v1", 2, eval_seed=0)  # changes nothing
+
+
+def test_evaluation_memory_estimate(monkeypatch):
+    from ddpg_jax import resources
+    from ddpg_jax.envs import make_env
+
+    _, spec = make_env("Pendulum-v1")
+    monkeypatch.setattr(resources, "available_memory", lambda: 2**33)
+    resources.check_eval_resources(10_000, spec)  # MAX_EVAL_EPISODES fits in 8 GiB
+    monkeypatch.setattr(resources, "available_memory", lambda: 2**20)
+    with pytest.raises(ValueError, match="episodes=100 is invalid: the evaluation would need"):
+        resources.check_eval_resources(100, spec)
