@@ -24,7 +24,7 @@ _EXPORTS = {
     "train": "ddpg_jax.loop",
     "TrainingDiverged": "ddpg_jax.loop",
     "TrainingInterrupted": "ddpg_jax.loop",
-    "load_run": "ddpg_jax.loop",
+    "load_run": "ddpg_jax.resume",
     "evaluate": "ddpg_jax.evaluate",
     "render_video": "ddpg_jax.evaluate",
     "plot_runs": "ddpg_jax.plotting",

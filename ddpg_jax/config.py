@@ -27,6 +27,7 @@ BufferKind = Literal["uniform", "prioritized"]
 INT32_MAX = 2**31 - 1
 UINT32_MAX = 2**32 - 1
 FLOAT32_MAX = 3.4028234663852886e38
+FLOAT32_TINY = 1.1754943508222875e-38  # float32's smallest normal number
 SEED_FIELDS = ("seed", "eval_seed")
 MAX_EVAL_EPISODES = 10_000
 
@@ -255,7 +256,8 @@ def _check_types(cfg: Config) -> None:
 def _check_replay(cfg: Config) -> None:
     # The buffers' own checks, with the config's field names in the messages.
     check_n_step(cfg.n_step, cfg.buffer_size, capacity_name="buffer_size")
-    check_per(cfg.per_alpha, cfg.per_beta0, cfg.per_beta_steps, cfg.per_eps, prefix="per_")
+    check_per(cfg.per_alpha, cfg.per_beta0, cfg.per_beta_steps, cfg.per_eps, prefix="per_",
+              capacity=cfg.buffer_size)
 
 
 def _positive(cfg: Config, *names: str) -> None:

@@ -26,7 +26,8 @@ from ddpg_jax.checkpoint import CheckpointError, list_checkpoints, load_checkpoi
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
 from ddpg_jax.evaluate import evaluate
-from ddpg_jax.loop import load_run, train
+from ddpg_jax.loop import train
+from ddpg_jax.resume import load_run
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 TOTAL = 1200
@@ -133,7 +134,9 @@ def run_copy(reference, tmp_path) -> Path:
 
 
 def _files(run_dir: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted(run_dir.rglob("*")) if p.is_file()}
+    """Every file of a run but its lock file (which records the last writer's pid)."""
+    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted(run_dir.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
 
 
 def _error_line(capsys) -> str:
@@ -190,6 +193,8 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
+    # Still resumable, and the last line says how.
+    assert err.strip().splitlines()[-1].endswith(f"continue with: ddpg-jax train --resume {run_dir}"), err
     _whole(ckpt_dir)
 
     proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
@@ -366,7 +371,7 @@ def test_checkpoint_holds_the_whole_run(reference):
     assert set(extra["metrics"]) == {"metrics.jsonl", "episodes.csv"}
     names = set(_arrays(path))
     for part in ("agent.actor_params", "agent.critic_target", "agent.actor_opt", "buffer.data",
-                 "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']"):
+                 "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']", "['obs']"):
         assert any(part in n for n in names), part
     config, ts, state = load_run(reference, path)
     assert int(state.env_steps) == 900
