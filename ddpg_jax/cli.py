@@ -20,6 +20,7 @@ from typing import Annotated
 
 import tyro
 
+from ddpg_jax import __version__, compile_cache
 from ddpg_jax.config import Config
 
 COMMANDS = {
@@ -27,6 +28,7 @@ COMMANDS = {
     "evaluate": "evaluate a run's checkpoint deterministically (optionally render a video)",
     "plot": "plot the learning curves of one or more runs",
     "parity": "compare the JAX agent with the PyTorch reference, number for number",
+    "info": "print the versions of the packages, the devices JAX sees and the compilation cache",
 }
 
 
@@ -36,16 +38,25 @@ class TrainArgs:
     checkpoints/, eval.json, rewards.png, timing.json)."""
 
     cfg: Annotated[Config, tyro.conf.OmitArgPrefixes, tyro.conf.arg(name="")]
-    config: Path | None = None
-    """TOML file of config fields (field = value); flags given on the command line override it."""
-    run_dir: Path | None = None
-    """Where to write the run (default: runs/ENV_ID-seedSEED)."""
+    config: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
+    """TOML file of config fields (field = value), or a run's config.json; flags given on the command line override it."""
+    run_dir: Annotated[
+        Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: runs/ENV_ID-seedSEED)")
+    ] = None
+    """Where to write the run."""
     overwrite: bool = False
     """Replace an earlier run's files in --run-dir."""
-    resume: Path | None = None
+    resume: Annotated[Path | None, tyro.conf.arg(metavar="DIR")] = None
     """Continue the run in this directory from its newest checkpoint, with its config; only --total-steps, --checkpoint-every and --keep-checkpoints may change."""
     progress: bool = True
     """Show a progress bar when stderr is a terminal."""
+    print_config: bool = False
+    """Print the effective config (the file and every flag applied) as TOML, and exit without training."""
+    compile_cache: Annotated[
+        str | None,
+        tyro.conf.arg(metavar="DIR|off", help_behavior_hint="(default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)"),
+    ] = None
+    """JAX's persistent compilation cache, so a second run of the same shapes skips compiling; off turns it off."""
 
 
 def _one_line(box: str) -> str:
@@ -84,7 +95,7 @@ def _train(argv: list[str]) -> int:
 
         base = resume_config(known.resume)
     else:
-        base = Config.from_toml(known.config) if known.config else Config()
+        base = Config.from_file(known.config) if known.config else Config()
     args = _parse(
         TrainArgs, argv, TrainArgs(cfg=base, config=known.config, resume=known.resume),
         "ddpg-jax train",
@@ -97,6 +108,10 @@ def _train(argv: list[str]) -> int:
                 "allowed: --resume DIR alone (it continues in place)"
             )
         run_dir = args.resume
+    if args.print_config:
+        print(args.cfg.to_toml(), end="")
+        return 0
+    compile_cache.enable(args.compile_cache)
     from ddpg_jax.loop import (  # after parsing: jax is slow to import
         TrainingDiverged,
         TrainingInterrupted,
@@ -196,7 +211,7 @@ def _parity(argv: list[str]) -> int:
         raise ValueError(f"run={args.run!r} is invalid; allowed: an integer >= 0")
     from ddpg_jax.parity import format_report, run_parity
 
-    config = Config.from_toml(args.config) if args.config else Config()
+    config = Config.from_file(args.config) if args.config else Config()
     overrides = {"buffer": args.buffer, "n_step": args.n_step}
     config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
     report = run_parity(config, steps=args.steps, dtype=args.dtype, run_steps=args.run)
@@ -204,8 +219,23 @@ def _parity(argv: list[str]) -> int:
     return 0 if report.ok else 1
 
 
+def _info(argv: list[str]) -> int:
+    argparse.ArgumentParser(prog="ddpg-jax info", description=COMMANDS["info"]).parse_args(argv)
+    from ddpg_jax.info import collect
+
+    found = collect()
+    for name, version in found["versions"].items():
+        print(f"{name:<13} {version or 'not installed'}")
+    print(f"{'backend':<13} {found['backend']}")
+    print(f"{'devices':<13} {', '.join(found['devices'])}")
+    cache = found["compilation_cache"]
+    print(f"{'compile cache':<13} {cache or f'off ({compile_cache.ENV_VAR}=off)'}")
+    return 0
+
+
 def _usage() -> str:
-    lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)", "", "commands:"]
+    lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)",
+             "       ddpg-jax --version", "", "commands:"]
     lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -215,8 +245,12 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        print(f"ddpg-jax {__version__}")
+        return 0
     command, rest = argv[0], argv[1:]
-    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity}
+    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity,
+                "info": _info}
     if command not in handlers:
         print(f"ddpg-jax: unknown command {command!r}; allowed: {', '.join(handlers)}", file=sys.stderr)
         return 2

@@ -12,6 +12,7 @@ The defaults of the algorithm's hyperparameters are the original tutorial's tabl
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -186,6 +187,55 @@ class Config:
         if set(data) == {"ddpg"} and isinstance(data["ddpg"], dict):
             data = data["ddpg"]
         return cls.from_dict(data, source=f"config file {str(path)!r}")
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Config:
+        """Loads a config from a TOML file, or from a ``.json`` file such as a run's own
+        ``config.json`` (so a run can be repeated from its directory)."""
+        path = Path(path)
+        if path.suffix.lower() != ".json":
+            return cls.from_toml(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ValueError(f"config file {str(path)!r} does not exist") from None
+        except OSError as e:
+            raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
+            raise ValueError(f"config file {str(path)!r} is not valid JSON: {_short(str(e))}") from None
+        return cls.from_dict(data, source=f"config file {str(path)!r}")
+
+    def to_toml(self) -> str:
+        """The config as TOML ``field = value`` lines, in field order; ``from_toml`` reads
+        it back to an equal config.
+
+        Written here rather than with a TOML library: the config is flat (strings,
+        booleans, integers, floats and one list of integers), which takes a few lines.
+        """
+        return "".join(f"{name} = {_toml_value(value)}\n" for name, value in self.to_dict().items())
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)  # Python's shortest round-trip repr is valid TOML (finite floats)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return _toml_string(str(value))
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string: backslash, quote and control characters escaped."""
+    out = []
+    for ch in text:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 def _short(text: str, limit: int = 80) -> str:

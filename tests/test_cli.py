@@ -15,11 +15,18 @@ def cli(*args, cwd=None):
                           capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
-def test_train_evaluate_plot_smoke(tmp_path):
-    run = tmp_path / "run"
-    toml = tmp_path / "c.toml"
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A 400-step run from a TOML file and flags: (run directory, the train call's result)."""
+    tmp = tmp_path_factory.mktemp("trained")
+    toml = tmp / "c.toml"
     toml.write_text('total_steps = 400\neval_every = 200\nseed = 5\nnoise = "gaussian"\n')
-    r = cli("train", "--config", toml, "--run-dir", run, *SMALL, "--seed", "6")
+    r = cli("train", "--config", toml, "--run-dir", tmp / "run", *SMALL, "--seed", "6")
+    return tmp / "run", r
+
+
+def test_train_evaluate_plot_smoke(trained, tmp_path):
+    run, r = trained
     assert r.returncode == 0, r.stderr
     config = json.loads((run / "config.json").read_text())
     assert config["total_steps"] == 400 and config["noise"] == "gaussian"  # from the file
@@ -73,3 +80,40 @@ def test_bad_config_file_and_run_dir(tmp_path):
     assert r.returncode == 2 and "config.json" in r.stderr and "Traceback" not in r.stderr
     r = cli("frobnicate")
     assert r.returncode == 2 and "unknown command" in r.stderr
+
+
+def test_rerun_from_a_runs_config_json_is_bitwise_identical(trained, tmp_path):
+    run, r = trained
+    assert r.returncode == 0, r.stderr
+    again = tmp_path / "again"
+    r = cli("train", "--config", run / "config.json", "--run-dir", again)
+    assert r.returncode == 0, r.stderr
+    for name in ("config.json", "metrics.jsonl", "episodes.csv", "eval.json"):
+        assert (again / name).read_bytes() == (run / name).read_bytes(), name
+
+
+def test_print_config_output_is_a_config_file(tmp_path, capsys):
+    from ddpg_jax.cli import main
+    from ddpg_jax.config import Config
+
+    toml = tmp_path / "c.toml"
+    toml.write_text('seed = 3\nnoise = "gaussian"\nper_eps = 1e-7\n')
+    assert main(["train", "--config", str(toml), "--hidden-sizes", "64", "64", "--tau", "0.01",
+                 "--print-config"]) == 0
+    printed = capsys.readouterr().out
+    expected = Config(seed=3, noise="gaussian", per_eps=1e-7, hidden_sizes=(64, 64), tau=0.01)
+    dumped = tmp_path / "dumped.toml"
+    dumped.write_text(printed)
+    assert Config.from_toml(dumped) == expected
+    assert main(["train", "--config", str(dumped), "--print-config"]) == 0
+    assert capsys.readouterr().out == printed
+    assert not (tmp_path / "runs").exists()
+
+
+def test_version_and_info():
+    r = cli("--version")
+    assert r.returncode == 0 and r.stdout.startswith("ddpg-jax 0.")
+    r = cli("info")
+    assert r.returncode == 0, r.stderr
+    for name in ("jax", "jaxlib", "flax", "optax", "gymnasium", "torch", "devices", "compile cache"):
+        assert any(line.startswith(name + " ") for line in r.stdout.splitlines()), name

@@ -1,0 +1,39 @@
+"""What ``ddpg-jax info`` reports: package versions, JAX's devices, the compilation cache.
+
+Versions come from the installed distributions' metadata, so a package is never imported
+to learn its version (torch, in particular, is slow to import and optional).
+"""
+
+from __future__ import annotations
+
+from importlib import metadata
+from typing import Any
+
+from ddpg_jax import compile_cache
+
+PACKAGES = ("ddpg_jax", "jax", "jaxlib", "flax", "optax", "gymnasium", "numpy", "torch",
+            "tensorboardX")
+
+
+def versions() -> dict[str, str | None]:
+    """The installed version of each of ``PACKAGES`` (None when it is not installed)."""
+    found: dict[str, str | None] = {}
+    for name in PACKAGES:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
+
+
+def collect() -> dict[str, Any]:
+    """Versions, JAX's default backend and devices, and the compilation-cache directory."""
+    import jax
+
+    cache = compile_cache.cache_dir()
+    return {
+        "versions": versions(),
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "compilation_cache": None if cache is None else str(cache),
+    }
