@@ -450,7 +450,8 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
         last_saved: Path | None = point.path
     else:
         run_dir = prepare_run_dir(run_dir, overwrite)
-        state, action, obs, c = ts.init(jax.random.PRNGKey(config.seed)), None, None, _Counters()
+        # One compile instead of hundreds of eager ops (and one cache entry).
+        state, action, obs, c = jax.jit(ts.init)(jax.random.PRNGKey(config.seed)), None, None, _Counters()
         last_saved = None
     (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
 

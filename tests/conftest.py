@@ -11,3 +11,9 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 settings.load_profile("default")
+
+# JAX's persistent compilation cache, as `ddpg-jax train` uses it (DDPG_JAX_CACHE_DIR=off
+# turns it off): a second run of the suite loads most executables instead of compiling.
+from ddpg_jax import compile_cache  # noqa: E402
+
+compile_cache.enable()

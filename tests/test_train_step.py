@@ -105,3 +105,15 @@ def test_warmup_actions_are_uniform_then_policy():
     policy = ts.agent.act(state.agent.actor_params, jnp.ones(3))
     np.testing.assert_allclose(actions[-1], np.clip(policy, -1, 1)[0], atol=1e-5)
     del rng
+
+
+def test_jitted_init_equals_eager_init():
+    # The loop jits the init (one compile instead of hundreds of eager ops); the state,
+    # and so every number of a run, must be the same bit for bit.
+    config = Config(buffer="prioritized", n_step=3, noise="gaussian", hidden_sizes=(64, 32))
+    ts = make_train_step(config, 3, 1)
+    key = jax.random.PRNGKey(7)
+    eager, jitted = jax.tree.leaves(ts.init(key)), jax.tree.leaves(jax.jit(ts.init)(key))
+    assert len(eager) == len(jitted)
+    for a, b in zip(eager, jitted):
+        assert a.dtype == b.dtype and np.array_equal(np.asarray(a), np.asarray(b))
