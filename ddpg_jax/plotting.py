@@ -1,17 +1,17 @@
-"""Learning curves as PNGs: episode returns (raw and moving average) and evaluations."""
+"""Learning curves as PNGs: episode returns (raw and moving average) and evaluations.
+
+matplotlib is imported when a figure is drawn, not with this module: importing it takes
+a few tenths of a second, which every command that never draws would pay.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # files only; no display needed
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ddpg_jax.runlog import read_metrics  # noqa: E402
+from ddpg_jax.runlog import read_metrics
 
 
 def moving_average(x: Sequence[float], window: int) -> np.ndarray:
@@ -33,6 +33,11 @@ def plot_runs(
 ) -> Path:
     """Plots one or more runs: left, training episode returns (faint raw, moving average);
     right, the deterministic evaluation's mean return (± std) against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only; no display needed
+    import matplotlib.pyplot as plt
+
     fig, (ax_train, ax_eval) = plt.subplots(1, 2, figsize=(12, 4.5))
     for i, run_dir in enumerate(run_dirs):
         records = read_metrics(run_dir)

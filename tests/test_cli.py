@@ -117,3 +117,11 @@ def test_version_and_info():
     assert r.returncode == 0, r.stderr
     for name in ("jax", "jaxlib", "flax", "optax", "gymnasium", "torch", "devices", "compile cache"):
         assert any(line.startswith(name + " ") for line in r.stdout.splitlines()), name
+
+
+def test_training_imports_neither_matplotlib_nor_torch_up_front():
+    # matplotlib is imported when the figure is drawn, torch only by parity.
+    code = ("import sys, ddpg_jax.cli, ddpg_jax.loop, ddpg_jax.evaluate; "
+            "print([m for m in ('matplotlib', 'torch') if m in sys.modules])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
