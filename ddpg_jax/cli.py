@@ -171,11 +171,11 @@ def _evaluate(argv: list[str]) -> int:
         print(json.dumps(result, indent=2))
     else:
         print(f"{config.env_id}, {episodes} episodes from seed {seed}")
-        for key in ("mean_return", "std_return", "upright_share", "mean_abs_torque", "mean_steps"):
-            if key in result:
-                print(f"  {key:<16} {result[key]:10.3f}")
+        for key, value in result.items():
+            if isinstance(value, float):
+                print(f"  {key:<24} {value:10.3f}")
         if args.video:
-            print(f"  video            {result['video']}")
+            print(f"  {'video':<24} {result['video']}")
     return 0
 
 

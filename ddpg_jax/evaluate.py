@@ -1,9 +1,14 @@
-"""Deterministic evaluation with the tutorial's metrics, and rendering a policy to video.
+"""Deterministic evaluation: metrics every environment has, plus per-environment extras.
 
 Episode ``i`` of an evaluation starts from ``reset(seed=eval_seed + i)``, so every
 evaluation, run and implementation is compared on the same start states. The policy is
 the actor's output without noise; the episodes run in lockstep so the actor is called
 once per time step for all of them.
+
+Every environment gets the return and the episode length. An environment may add its own
+metrics through ``EXTRA_METRICS`` (one entry per environment id); Pendulum adds the share
+of time it is held upright and its mean |torque|, named ``pendulum_*`` so they are never
+mistaken for metrics of another task.
 """
 
 from __future__ import annotations
@@ -19,6 +24,28 @@ from ddpg_jax.envs import make_env, pendulum_angle, scale_action
 UPRIGHT_RAD = np.pi / 18  # 10°
 
 Policy = Callable[[np.ndarray], np.ndarray]  # obs [N, obs_dim] -> action [N, act_dim] in [-1, 1]
+# One episode's metric: (observations [T, obs_dim], each the state its action was taken
+# in; actions [T, act_dim] as applied to the environment) -> a number. An evaluation
+# reports its mean over the episodes.
+EpisodeMetric = Callable[[np.ndarray, np.ndarray], float]
+
+
+def _pendulum_upright_share(obs: np.ndarray, actions: np.ndarray) -> float:
+    """Share of steps with |θ| < 10° (in the state the action is taken in)."""
+    return float(np.mean(np.abs(pendulum_angle(obs)) < UPRIGHT_RAD))
+
+
+def _pendulum_mean_abs_torque(obs: np.ndarray, actions: np.ndarray) -> float:
+    """Mean over steps of |torque| as applied (N·m, Pendulum's bounds are ±2)."""
+    return sum(float(np.mean(np.abs(a))) for a in actions) / len(actions)
+
+
+EXTRA_METRICS: dict[str, dict[str, EpisodeMetric]] = {
+    "Pendulum-v1": {
+        "pendulum_upright_share": _pendulum_upright_share,
+        "pendulum_mean_abs_torque": _pendulum_mean_abs_torque,
+    },
+}
 
 
 def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int) -> dict[str, Any]:
@@ -31,26 +58,26 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int) -> dict
       eval_seed: episode ``i`` starts from ``reset(seed=eval_seed + i)``.
 
     Returns:
-      ``mean_return``, ``std_return``, ``returns`` (per episode), ``mean_steps``,
-      ``mean_abs_torque`` (mean |action| as applied to the env), and for Pendulum
-      ``upright_share`` (share of steps with |θ| < 10° in the state the action is taken in).
+      On every environment ``mean_return``, ``std_return``, ``returns`` (per episode) and
+      ``mean_length`` (steps per episode); then the mean over episodes of each of
+      ``EXTRA_METRICS[env_id]`` (none for most environments).
     """
     envs, specs = zip(*(make_env(env_id) for _ in range(episodes)))
     spec = specs[0]
-    is_pendulum = env_id.startswith("Pendulum")
+    extras = EXTRA_METRICS.get(env_id, {})
     obs = np.stack([env.reset(seed=eval_seed + i)[0] for i, env in enumerate(envs)])
     active = np.ones(episodes, bool)
     returns = np.zeros(episodes)
     steps = np.zeros(episodes, np.int64)
-    upright = np.zeros(episodes)
-    abs_torque = np.zeros(episodes)
+    seen: list[list[np.ndarray]] = [[] for _ in range(episodes)]  # per episode: obs
+    applied: list[list[np.ndarray]] = [[] for _ in range(episodes)]  # per episode: actions
     while active.any():
         actions = np.asarray(policy(obs.astype(np.float32)))
         for i in np.flatnonzero(active):
             env_action = scale_action(actions[i], spec.action_low, spec.action_high)
-            if is_pendulum:
-                upright[i] += abs(pendulum_angle(obs[i])) < UPRIGHT_RAD
-            abs_torque[i] += float(np.mean(np.abs(env_action)))
+            if extras:
+                seen[i].append(obs[i].copy())
+                applied[i].append(env_action)
             next_obs, reward, terminated, truncated, _ = envs[i].step(env_action)
             returns[i] += float(reward)
             steps[i] += 1
@@ -63,29 +90,33 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int) -> dict
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
         "returns": [float(r) for r in returns],
-        "mean_steps": float(np.mean(steps)),
-        "mean_abs_torque": float(np.mean(abs_torque / steps)),
+        "mean_length": float(np.mean(steps)),
     }
-    if is_pendulum:
-        result["upright_share"] = float(np.mean(upright / steps))
+    for name, metric in extras.items():
+        per_episode = [metric(np.stack(seen[i]), np.stack(applied[i])) for i in range(episodes)]
+        result[name] = float(np.mean(per_episode))
     return result
 
 
 def convergence_step(
     steps: Sequence[int], returns: Sequence[float], fraction: float = 0.9
 ) -> int | None:
-    """Env steps until an evaluation first reaches ``fraction`` of the best improvement.
+    """The step of the first evaluation that reaches ``fraction`` of the way from the
+    first evaluation's return to the best one.
 
-    The tutorial's "steps to reach 90% of the best performance". Pendulum's returns are
-    negative, so 90% is taken of the way from the first evaluation to the best one:
-    the threshold is ``first + fraction · (best - first)``.
+    The tutorial's "steps to reach 90% of the best performance", measured from where
+    the run started, so that it works for negative returns (Pendulum) as for positive
+    ones: the threshold is ``first + fraction · (best - first)``.
 
     Returns:
-      The step of the first evaluation at or above the threshold (None if no evaluations).
+      That step; None when there are no evaluations or the run never improved (the best
+      return is the first one), where a convergence step would mean nothing.
     """
     if len(returns) == 0:
         return None
     first, best = float(returns[0]), float(max(returns))
+    if best == first:
+        return None
     threshold = first + fraction * (best - first)
     for s, r in zip(steps, returns):
         if r >= threshold:

@@ -474,7 +474,8 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
         log.write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
         c.evals.append({"step": step, **result})
         if not quiet:
-            extra = f", upright {result['upright_share']:.2f}" if "upright_share" in result else ""
+            share = result.get("pendulum_upright_share")
+            extra = "" if share is None else f", upright {share:.2f}"
             bar.log(f"step {step:>7d}  eval return {result['mean_return']:8.1f} "
                     f"± {result['std_return']:5.1f}{extra}")
         bar.update(step, ev=result["mean_return"])

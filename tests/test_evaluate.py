@@ -13,7 +13,7 @@ def test_evaluation_is_deterministic_and_seeded():
     b = evaluate(_zero, "Pendulum-v1", 3, eval_seed=7)
     c = evaluate(_zero, "Pendulum-v1", 3, eval_seed=8)
     assert a == b and a["returns"] != c["returns"]
-    assert a["mean_steps"] == 200 and a["mean_abs_torque"] == 0.0
+    assert a["mean_length"] == 200 and a["pendulum_mean_abs_torque"] == 0.0
     assert a["mean_return"] == pytest.approx(np.mean(a["returns"]))
     # Episode i starts from reset(seed=eval_seed + i): episode 1 of seed 7 is episode 0 of seed 8.
     assert a["returns"][1] == c["returns"][0]
@@ -21,8 +21,8 @@ def test_evaluation_is_deterministic_and_seeded():
 
 def test_upright_share_and_torque_of_a_bang_bang_policy():
     full = evaluate(lambda o: np.ones((o.shape[0], 1), np.float32), "Pendulum-v1", 2, 0)
-    assert full["mean_abs_torque"] == pytest.approx(2.0)  # scaled to Pendulum's ±2
-    assert 0.0 <= full["upright_share"] <= 1.0
+    assert full["pendulum_mean_abs_torque"] == pytest.approx(2.0)  # scaled to Pendulum's ±2
+    assert 0.0 <= full["pendulum_upright_share"] <= 1.0
 
 
 def test_convergence_step():
@@ -33,6 +33,16 @@ def test_convergence_step():
     assert first_step_at_or_above(steps, returns, -200.0) == 3000
     assert first_step_at_or_above(steps, returns, -100.0) is None
     assert convergence_step([], []) is None
+    # Positive returns, and a run whose best evaluation is its first: no convergence step.
+    assert convergence_step([0, 100, 200], [10.0, 50.0, 100.0]) == 200
+    assert convergence_step([0, 100, 200], [10.0, 96.0, 100.0]) == 100
+    assert convergence_step([0, 100, 200], [-5.0, -30.0, -5.0]) is None
+
+
+def test_other_environments_get_no_pendulum_metrics():
+    result = evaluate(_zero, "MountainCarContinuous-v0", 2, 0)
+    assert set(result) == {"mean_return", "std_return", "returns", "mean_length"}
+    assert result["mean_length"] == 999 and result["mean_return"] == 0.0  # never moves
 
 
 def test_render_gif(tmp_path):

@@ -240,7 +240,7 @@ def test_valid_edge_configs_train(tmp_path_factory, values):
     except TrainingDiverged as e:
         assert "\n" not in str(e) and str(e).startswith("step ")
         return
-    assert result["mean_steps"] == 200
+    assert result["mean_length"] == 200
 
 
 def test_cli_flags_fail_with_one_line(capsys, tmp_path):

@@ -82,12 +82,31 @@ def test_run_directory_contents(tmp_path):
     assert kinds.count("episode") == 3 and kinds.count("eval") == 3 and kinds.count("train") == 6
     final = json.loads((run / "eval.json").read_text())
     assert final["step"] == 600 and final == {k: v for k, v in result.items() if k in final}
-    assert len(final["returns"]) == 2 and 0.0 <= final["upright_share"] <= 1.0
+    assert len(final["returns"]) == 2 and 0.0 <= final["pendulum_upright_share"] <= 1.0
     lines = (run / "episodes.csv").read_text().splitlines()
     assert lines[0] == "episode,step,return,length" and len(lines) == 4
     # An existing run is never overwritten by accident.
     with pytest.raises(ValueError, match="already holds a run"):
         train(cfg, run, quiet=True)
+
+
+def test_mountain_car_gets_env_neutral_metrics(tmp_path):
+    cfg = Config(env_id="MountainCarContinuous-v0", total_steps=500, **{**TINY, "eval_every": 250})
+    train(cfg, tmp_path / "run", quiet=True)
+    final = json.loads((tmp_path / "run" / "eval.json").read_text())
+    evals = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "eval"]
+    assert not [k for r in (final, *evals) for k in r if k.startswith("pendulum_")]
+    assert {"mean_return", "std_return", "mean_length", "convergence_step", "best_mean_return"} <= set(final)
+    assert [e["step"] for e in evals] == [0, 250, 500]
+    assert 1 <= final["mean_length"] <= 999  # MountainCarContinuous' time limit
+    first, best = evals[0]["mean_return"], final["best_mean_return"]
+    assert best == max(e["mean_return"] for e in evals)
+    if best == first:  # never improved on the untrained policy
+        assert final["convergence_step"] is None
+    else:  # the first evaluation 90% of the way from the first return to the best
+        threshold = first + 0.9 * (best - first)
+        reached = [e["step"] for e in evals if e["mean_return"] >= threshold]
+        assert final["convergence_step"] == reached[0] > 0
 
 
 @pytest.mark.slow
