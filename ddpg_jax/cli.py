@@ -16,7 +16,7 @@ import io
 import json
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
@@ -50,6 +50,8 @@ class TrainArgs:
     """Continue the run in this directory from its newest checkpoint, with its config; only --total-steps, --checkpoint-every and --keep-checkpoints may change."""
     progress: bool = True
     """Show a progress bar when stderr is a terminal."""
+    track: Literal["tensorboard"] | None = None
+    """Also write the records of metrics.jsonl as TensorBoard event files, to RUN_DIR/tensorboard (view: tensorboard --logdir runs)."""
     print_config: bool = False
     """Print the effective config (the file and every flag applied) as TOML, and exit without training."""
     compile_cache: Annotated[
@@ -121,7 +123,7 @@ def _train(argv: list[str]) -> int:
     try:
         result = train(
             args.cfg, run_dir, overwrite=args.overwrite, resume=args.resume is not None,
-            progress=None if args.progress else False,
+            progress=None if args.progress else False, track=args.track,
         )
     except TrainingInterrupted as e:
         print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --resume "

@@ -58,10 +58,11 @@ from ddpg_jax.envs import (
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.runlog import RunLog, rewind
+from ddpg_jax.tracking import TENSORBOARD_DIR, check, make_tracker
 from ddpg_jax.train_step import HEALTH_FIELDS, TrainState, TrainStep, make_train_step
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
-             "checkpoint.npz", "rewards.png", "timing.json")
+             "checkpoint.npz", "rewards.png", "timing.json", TENSORBOARD_DIR)
 CHECKPOINT_DIR = "checkpoints"
 # Fields a resumed run may change: they decide when to stop and what to keep on disk,
 # never what the run computes.
@@ -393,6 +394,7 @@ def train(
     resume: bool = False,
     progress: bool | None = None,
     quiet: bool = False,
+    track: str | None = None,
 ) -> dict[str, Any]:
     """Trains DDPG on ``config.env_id`` and writes the run directory.
 
@@ -409,6 +411,8 @@ def train(
         differ from the run's only in ``RESUME_MUTABLE`` (e.g. a larger ``total_steps``).
       progress: show a progress bar (default: when stderr is a terminal).
       quiet: print nothing (not even the per-evaluation lines).
+      track: also mirror the records to a tracker (``"tensorboard"``: event files in
+        ``run_dir/tensorboard``); the metrics files are the same either way.
 
     Returns:
       The final evaluation (as in ``eval.json``) plus ``steps_per_second``.
@@ -421,14 +425,15 @@ def train(
     """
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other; allowed: one of them")
+    check(track)
     env, spec = make_env(config.env_id)  # fails early on a bad id or action space
     try:
-        return _train(config, run_dir, env, spec, overwrite, resume, progress, quiet)
+        return _train(config, run_dir, env, spec, overwrite, resume, progress, quiet, track)
     finally:
         env.close()
 
 
-def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> dict[str, Any]:
+def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet, track) -> dict[str, Any]:
     check_resources(config, spec)
     run_dir = Path(run_dir or default_run_dir(config))
     ckpt_dir = run_dir / CHECKPOINT_DIR
@@ -528,7 +533,7 @@ def _train(config, run_dir, env, spec, overwrite, resume, progress, quiet) -> di
 
     start_step = c.step
     first_step_seconds = 0.0
-    with RunLog(run_dir) as log, _StopSignals() as signals, contextlib.ExitStack() as stack:
+    with RunLog(run_dir, make_tracker(track, run_dir)) as log, _StopSignals() as signals, contextlib.ExitStack() as stack:
         stack.callback(bar.stop)
         if resume and not quiet:  # (once the signal handlers are in place)
             bar.log(f"resuming {run_dir} from {last_saved.name} (step {c.step})")

@@ -55,9 +55,15 @@ class _Appender:
 
 
 class RunLog:
-    """Appends records to ``metrics.jsonl`` and episode rows to ``episodes.csv``."""
+    """Appends records to ``metrics.jsonl`` and episode rows to ``episodes.csv``.
 
-    def __init__(self, run_dir: str | Path):
+    A ``tracker`` (an object with ``write(record)`` and ``close()``, such as
+    ``tracking.TensorBoardTracker``) gets each record after it is written, and is closed
+    with the log.
+    """
+
+    def __init__(self, run_dir: str | Path, tracker: Any = None):
+        self._tracker = tracker
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         self._jsonl = _Appender(run_dir / "metrics.jsonl")
@@ -71,6 +77,8 @@ class RunLog:
         self._jsonl.write(json.dumps(record) + "\n")
         if kind == "episode":
             self._csv.write(_csv_row([fields[k] for k in EPISODE_FIELDS]))
+        if self._tracker is not None:
+            self._tracker.write(record)
 
     def position(self) -> dict[str, dict[str, Any]]:
         """Length and SHA-256 of what has been written to each file (for a checkpoint)."""
@@ -89,6 +97,8 @@ class RunLog:
     def close(self) -> None:
         self._jsonl.file.close()
         self._csv.file.close()
+        if self._tracker is not None:
+            self._tracker.close()
 
     def __enter__(self) -> RunLog:
         return self
