@@ -149,16 +149,21 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--video", type=Path, default=None, help="also render one episode to this .gif or .mp4")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
+    parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
     args = parser.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"episodes={args.episodes!r} is invalid; allowed: an integer >= 1")
 
     import jax
 
+    from ddpg_jax.checkpoint import checkpoint_path
     from ddpg_jax.evaluate import evaluate, render_video
-    from ddpg_jax.loop import load_run
+    from ddpg_jax.loop import CHECKPOINT_DIR, load_run
 
+    compile_cache.enable(args.compile_cache)
     config, ts, state = load_run(args.run_dir, args.checkpoint)
+    step = int(state.env_steps)
+    checkpoint = args.checkpoint or checkpoint_path(args.run_dir / CHECKPOINT_DIR, step)
     act = jax.jit(ts.agent.act)
 
     def policy(obs):
@@ -166,13 +171,15 @@ def _evaluate(argv: list[str]) -> int:
 
     episodes = args.episodes or config.eval_episodes
     seed = config.eval_seed if args.eval_seed is None else args.eval_seed
-    result = evaluate(policy, config.env_id, episodes, seed)
+    result = {"checkpoint": str(checkpoint), "step": step,
+              **evaluate(policy, config.env_id, episodes, seed)}
     if args.video:
         result["video"] = str(render_video(policy, config.env_id, args.video, seed=seed))
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(f"{config.env_id}, {episodes} episodes from seed {seed}")
+        print(f"{config.env_id}: checkpoint {checkpoint} (step {step}), {episodes} episodes "
+              f"from seed {seed}")
         for key, value in result.items():
             if isinstance(value, float):
                 print(f"  {key:<24} {value:10.3f}")
@@ -184,14 +191,16 @@ def _evaluate(argv: list[str]) -> int:
 def _plot(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="ddpg-jax plot", description=COMMANDS["plot"])
     parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
-    parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
-    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes")
+    parser.add_argument("--out", type=Path, default=None, help="the PNG to write (default: RUN_DIR/rewards.png for one run, "
+                        "plot.png beside the first run for several, e.g. runs/plot.png)")
+    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes (default: 10)")
     args = parser.parse_args(argv)
     if args.window < 1:
         raise ValueError(f"window={args.window!r} is invalid; allowed: an integer >= 1")
-    from ddpg_jax.plotting import plot_runs
+    from ddpg_jax.plotting import default_plot_path, plot_runs
 
-    print(f"wrote {plot_runs(args.run_dirs, args.out, window=args.window)}")
+    out = args.out or default_plot_path(args.run_dirs)
+    print(f"wrote {plot_runs(args.run_dirs, out, window=args.window)}")
     return 0
 
 

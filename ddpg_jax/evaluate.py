@@ -13,6 +13,7 @@ mistaken for metrics of another task.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -145,6 +146,9 @@ def render_video(
         raise ValueError(f"video={str(path)!r} has suffix {suffix!r}; allowed: '.gif' or '.mp4'")
     import imageio.v2 as imageio
 
+    # pygame's SDL needs no display for rgb_array frames; without a driver it probes one
+    # and prints a harmless but alarming "XDG_RUNTIME_DIR is invalid" line.
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     env, spec = make_env(env_id, render_mode="rgb_array")
     obs, _ = env.reset(seed=seed)
     frames = [env.render()]

@@ -6,12 +6,38 @@ a few tenths of a second, which every command that never draws would pay.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ddpg_jax.runlog import read_metrics
+
+NOISE_NOTE = ("Training returns include the exploration noise (and usually sit below the "
+              "evaluation); the evaluation runs the deterministic policy, without noise, "
+              "from fixed start states.")
+
+
+def default_plot_path(run_dirs: Sequence[str | Path]) -> Path:
+    """Where ``ddpg-jax plot`` writes without ``--out``: ``RUN_DIR/rewards.png`` for one
+    run (the figure ``train`` writes), ``plot.png`` beside the first run for several."""
+    first = Path(run_dirs[0])
+    return first / "rewards.png" if len(run_dirs) == 1 else first.parent / "plot.png"
+
+
+def figure_title(run_dirs: Sequence[str | Path]) -> str:
+    """The environment ids of the runs (from each run's config.json), for the title."""
+    ids = []
+    for run_dir in run_dirs:
+        try:
+            env_id = json.loads((Path(run_dir) / "config.json").read_text())["env_id"]
+        except (OSError, ValueError, KeyError, TypeError):
+            env_id = "unknown environment"
+        if env_id not in ids:
+            ids.append(str(env_id))
+    runs = f"{len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''}"
+    return f"DDPG on {', '.join(ids)} ({runs})"
 
 
 def moving_average(x: Sequence[float], window: int) -> np.ndarray:
@@ -56,15 +82,17 @@ def plot_runs(
             std = np.array([r["std_return"] for r in evals])
             ax_eval.plot(steps, mean, color=color, marker="o", ms=3, label=label)
             ax_eval.fill_between(steps, mean - std, mean + std, color=color, alpha=0.15)
-    ax_train.set(xlabel="environment steps", ylabel="episode return",
+    ax_train.set(xlabel="environment steps", ylabel="episode return (with exploration noise)",
                  title=f"Training episodes (faint: raw; line: moving average of {window})")
     ax_eval.set(xlabel="environment steps", ylabel="mean return (± std)",
                 title="Deterministic evaluation")
     for ax in (ax_train, ax_eval):
         ax.grid(alpha=0.3)
-        if len(run_dirs) <= 10:
+        if len(run_dirs) <= 10 and ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.suptitle(figure_title(run_dirs))
+    fig.text(0.5, 0.01, NOISE_NOTE, ha="center", va="bottom", fontsize=8, color="0.35")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

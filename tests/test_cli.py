@@ -39,14 +39,22 @@ def test_train_evaluate_plot_smoke(trained, tmp_path):
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout)
     assert result["mean_return"] == pytest.approx(final["mean_return"])  # same fixed starts
+    assert result["step"] == 400 and result["checkpoint"].endswith("step-0000000400.npz")
 
     r = cli("evaluate", run, "--episodes", "1", "--eval-seed", "3", "--video", tmp_path / "v.gif")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "v.gif").stat().st_size > 0 and "mean_return" in r.stdout
+    assert "step-0000000400.npz (step 400)" in r.stdout  # says what it evaluated
+    assert "XDG_RUNTIME_DIR" not in r.stderr  # SDL runs without a display driver
 
     r = cli("plot", run, run, "--out", tmp_path / "curves.png")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "curves.png").stat().st_size > 10_000
+    # Without --out: next to the run for one run, beside the runs for several.
+    (run / "rewards.png").unlink()
+    assert cli("plot", run).returncode == 0 and (run / "rewards.png").stat().st_size > 10_000
+    assert cli("plot", run, run).returncode == 0 and (run.parent / "plot.png").exists()
+    assert "(default: 10)" in " ".join(cli("plot", "--help").stdout.split())
 
 
 @pytest.mark.parametrize(
