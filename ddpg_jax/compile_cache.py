@@ -10,8 +10,9 @@ Where it lives, first match wins:
 
 1. the ``--compile-cache DIR`` flag of ``ddpg-jax train`` / ``evaluate``;
 2. the environment variable ``DDPG_JAX_CACHE_DIR``;
-3. ``$XDG_CACHE_HOME/ddpg_jax/jax-compilation-cache``;
-4. ``~/.cache/ddpg_jax/jax-compilation-cache``.
+3. JAX's own ``JAX_COMPILATION_CACHE_DIR``, when it is set;
+4. ``$XDG_CACHE_HOME/ddpg_jax/jax-compilation-cache``;
+5. ``~/.cache/ddpg_jax/jax-compilation-cache``.
 
 The value ``off`` (as the flag or the variable) turns the cache off.
 """
@@ -21,7 +22,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-ENV_VAR = "DDPG_JAX_CACHE_DIR"
+ENV_VAR = "DDPG_JAX_CACHE_DIR"  # (JAX_COMPILATION_CACHE_DIR is JAX's own)
 OFF = "off"
 SUBDIR = Path("ddpg_jax") / "jax-compilation-cache"
 
@@ -31,6 +32,8 @@ def cache_dir(override: str | os.PathLike | None = None) -> Path | None:
     value = os.fspath(override) if override is not None else os.environ.get(ENV_VAR) or None
     if value is not None:
         return None if value.strip().lower() == OFF else Path(value).expanduser()
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base) / SUBDIR
 

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -173,17 +174,7 @@ class Config:
     @classmethod
     def from_toml(cls, path: str | Path) -> Config:
         """Loads a config from a TOML file of ``field = value`` lines (a [ddpg] table also works)."""
-        path = Path(path)
-        try:
-            with path.open("rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError:
-            raise ValueError(f"config file {str(path)!r} does not exist") from None
-        except OSError as e:
-            raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as e:
-            # ValueError: e.g. an integer literal over Python's digit limit.
-            raise ValueError(f"config file {str(path)!r} is not valid TOML: {_short(str(e))}") from None
+        data = _read(Path(path), "TOML", lambda raw: tomllib.loads(raw.decode("utf-8")))
         if set(data) == {"ddpg"} and isinstance(data["ddpg"], dict):
             data = data["ddpg"]
         return cls.from_dict(data, source=f"config file {str(path)!r}")
@@ -192,17 +183,9 @@ class Config:
     def from_file(cls, path: str | Path) -> Config:
         """Loads a config from a TOML file, or from a ``.json`` file such as a run's own
         ``config.json`` (so a run can be repeated from its directory)."""
-        path = Path(path)
-        if path.suffix.lower() != ".json":
+        if Path(path).suffix.lower() != ".json":
             return cls.from_toml(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ValueError(f"config file {str(path)!r} does not exist") from None
-        except OSError as e:
-            raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
-            raise ValueError(f"config file {str(path)!r} is not valid JSON: {_short(str(e))}") from None
+        data = _read(Path(path), "JSON", lambda raw: json.loads(raw.decode("utf-8")))
         return cls.from_dict(data, source=f"config file {str(path)!r}")
 
     def to_toml(self) -> str:
@@ -213,6 +196,21 @@ class Config:
         booleans, integers, floats and one list of integers), which takes a few lines.
         """
         return "".join(f"{name} = {_toml_value(value)}\n" for name, value in self.to_dict().items())
+
+
+def _read(path: Path, language: str, parse: Callable[[bytes], Any]) -> Any:
+    """``parse`` of the file's bytes, with one-line errors naming the file."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"config file {str(path)!r} does not exist") from None
+    except OSError as e:
+        raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
+    try:
+        return parse(raw)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
+        # ValueError: e.g. an integer literal over Python's digit limit.
+        raise ValueError(f"config file {str(path)!r} is not valid {language}: {_short(str(e))}") from None
 
 
 def _toml_value(value: Any) -> str:

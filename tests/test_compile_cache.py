@@ -1,0 +1,20 @@
+from pathlib import Path
+
+from ddpg_jax import compile_cache
+
+
+def test_cache_dir_precedence(monkeypatch, tmp_path):
+    for name in ("DDPG_JAX_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR", "XDG_CACHE_HOME"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert compile_cache.cache_dir() == tmp_path / ".cache" / "ddpg_jax" / "jax-compilation-cache"
+    monkeypatch.setenv("XDG_CACHE_HOME", "/xdg")
+    assert compile_cache.cache_dir() == Path("/xdg/ddpg_jax/jax-compilation-cache")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/jax")
+    assert compile_cache.cache_dir() == Path("/jax")
+    monkeypatch.setenv("DDPG_JAX_CACHE_DIR", "/mine")
+    assert compile_cache.cache_dir() == Path("/mine")
+    assert compile_cache.cache_dir("/flag") == Path("/flag")  # the flag wins
+    monkeypatch.setenv("DDPG_JAX_CACHE_DIR", "off")
+    assert compile_cache.cache_dir() is None and compile_cache.enable() is None
+    assert compile_cache.cache_dir("OFF") is None
