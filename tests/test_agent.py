@@ -106,6 +106,7 @@ def test_one_update_matches_hand_computed_numpy():
     assert int(new_state.step) == 1 and int(new_state.critic_opt[0].count) == 1
 
 
+@pytest.mark.slow
 def test_update_eager_equals_jit_and_vmap():
     cfg = Config(hidden_sizes=(16, 16))
     agent = make_agent(cfg, 3, 1)

@@ -25,6 +25,7 @@ def trained(tmp_path_factory):
     return tmp / "run", r
 
 
+@pytest.mark.slow
 def test_train_evaluate_plot_smoke(trained, tmp_path):
     run, r = trained
     assert r.returncode == 0, r.stderr
@@ -90,6 +91,7 @@ def test_bad_config_file_and_run_dir(tmp_path):
     assert r.returncode == 2 and "unknown command" in r.stderr
 
 
+@pytest.mark.slow
 def test_rerun_from_a_runs_config_json_is_bitwise_identical(trained, tmp_path):
     run, r = trained
     assert r.returncode == 0, r.stderr

@@ -45,6 +45,7 @@ def test_other_environments_get_no_pendulum_metrics():
     assert result["mean_length"] == 999 and result["mean_return"] == 0.0  # never moves
 
 
+@pytest.mark.slow
 def test_render_gif(tmp_path):
     path = render_video(_zero, "Pendulum-v1", tmp_path / "p.gif", seed=0)
     assert path.stat().st_size > 10_000

@@ -231,6 +231,7 @@ edge = st.fixed_dictionaries({
 @pytest.mark.filterwarnings("ignore:No artists with labels")  # a plot of zero episodes
 @settings(max_examples=2, suppress_health_check=list(HealthCheck))
 @given(edge)
+@pytest.mark.slow
 def test_valid_edge_configs_train(tmp_path_factory, values):
     config = _classify({**values, "eval_episodes": 1})
     assume(isinstance(config, Config))

@@ -116,6 +116,7 @@ def test_windows_match_brute_force(n, count, seed):
 
 @pytest.mark.parametrize("kind", ["uniform", "prioritized"])
 @pytest.mark.parametrize("n", [1, 3, 5])
+@pytest.mark.slow
 def test_samples_are_ready_items_with_brute_force_targets(kind, n):
     count = 50
     data = stream(11, count)

@@ -66,12 +66,14 @@ def test_one_update_float64():
 
 
 @pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-4), ("float64", 1e-10)])
+@pytest.mark.slow
 def test_500_updates(dtype, tolerance):
     report = parity.compare_updates(SMALL, steps=500, dtype=dtype)
     assert report.worst(500) <= tolerance, parity.format_updates(report)
     assert report.ok
 
 
+@pytest.mark.slow
 def test_record_draws_leaves_the_default_step_alone_and_reports_the_draws():
     config = Config(hidden_sizes=(8,), batch_size=4, learning_starts=3, buffer_size=16,
                     noise="gaussian", noise_scale=0.3)
@@ -100,6 +102,7 @@ def test_record_draws_leaves_the_default_step_alone_and_reports_the_draws():
         assert ((-1 <= draws.uniform) & (draws.uniform < 1)).all()
 
 
+@pytest.mark.slow
 def test_training_run_float64_ou_bootstrapping():
     """2 000 Pendulum steps (10 episodes), OU noise, bootstrapping through truncation."""
     config = Config(hidden_sizes=(64, 64), total_steps=2000)
@@ -109,6 +112,7 @@ def test_training_run_float64_ou_bootstrapping():
     assert max(r.stages[2000][1] for r in report.params) <= 1e-6
 
 
+@pytest.mark.slow
 def test_training_run_float64_gaussian_tutorial_done_and_warmup():
     """The other switches: Gaussian noise, the tutorial's done = terminated or truncated,
     300 warm-up steps of uniform actions."""
@@ -149,6 +153,7 @@ PER_ROWS = {"weights", "td_error", "priorities p^a", "batch reward", "batch disc
 
 
 @pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-5), ("float64", 1e-12)])
+@pytest.mark.slow
 def test_one_prioritized_n_step_update(dtype, tolerance):
     """The weighted critic loss, TD errors, weights, n-step targets and the priorities set
     after the update, and the whole state after it, at the default networks."""
@@ -171,6 +176,7 @@ def test_one_prioritized_n_step_update(dtype, tolerance):
     # Uniform 3-step replay has no such feedback: 500 updates in float32.
     (SMALL.replace(n_step=3, buffer_size=700), "float32", 500, 1e-4),
 ])
+@pytest.mark.slow
 def test_many_replay_updates(config, dtype, steps, tolerance):
     report = parity.compare_updates(config, steps=steps, dtype=dtype)
     assert report.worst(steps) <= tolerance and report.ok, parity.format_updates(report)
@@ -181,6 +187,7 @@ def test_many_replay_updates(config, dtype, steps, tolerance):
         assert report.slot_mismatches <= (0 if dtype == "float64" else report.allowed_mismatches)
 
 
+@pytest.mark.slow
 def test_training_run_float64_prioritized_n_step_wrapping():
     """2 000 Pendulum steps into a ring of 1 500 with prioritized replay, 3-step returns
     and the tutorial's done: new items at the maximum priority as their windows complete,
@@ -211,6 +218,7 @@ def test_cli_parity_prints_the_table_and_exits_1_on_a_broken_tolerance(small_con
     assert "TOLERANCE BROKEN" in out and "!" in out
 
 
+@pytest.mark.slow
 def test_cli_parity_with_prioritized_n_step_replay(small_config, capsys):
     argv = ["parity", "--steps", "2", "--config", str(small_config), "--buffer", "prioritized", "--n-step", "3"]
     assert cli.main(argv) == 0
@@ -231,6 +239,7 @@ def test_cli_parity_rejects_bad_arguments(capsys):
     assert e.value.code == 2
 
 
+@pytest.mark.slow
 def test_cli_parity_in_a_subprocess(small_config):
     import subprocess
     import sys

@@ -87,6 +87,7 @@ KNOWN = np.random.default_rng(20160101).uniform(0.05, 4.0, 50).astype(np.float32
 @pytest.mark.parametrize("mode", ["iid", "stratified"])
 @pytest.mark.parametrize("alpha", [0.6, 0.0])
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_frequencies_match_p_alpha(alpha, mode, seed):
     buf, state, draws, _ = filled(50, alpha, 50, KNOWN)
     idx = np.asarray(draws(jax.random.PRNGKey(seed), state, mode))
@@ -99,6 +100,7 @@ def test_frequencies_match_p_alpha(alpha, mode, seed):
 
 @pytest.mark.parametrize("mode", ["iid", "stratified"])
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_frequencies_match_after_wrap(mode, seed):
     """40 slots after 100 adds: the ring has wrapped twice and every slot is refilled."""
     prios = KNOWN[:40]
@@ -180,6 +182,7 @@ def test_set_priorities_duplicates_last_wins_and_negative_indices_skip():
     assert float(state.max_priority) == 4.0  # the skipped 99 does not count
 
 
+@pytest.mark.slow
 def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile(tmp_path):
     """A short fused run: priorities move off their initial value, the invariant
     'ready slots > 0, others 0' holds, and nothing recompiles after the first step."""

@@ -154,6 +154,7 @@ def _whole(ckpt_dir: Path) -> None:
         _arrays(path)
 
 
+@pytest.mark.slow
 def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, tmp_path):
     """A clean stop at 700 steps (mid-episode), resumed towards 1 200; SIGINT at a random
     step: exit 130 with a checkpoint of that step; resumed, a double SIGINT exits at once,
@@ -221,6 +222,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_path):
     """Killed (SIGKILL) while writing a checkpoint: the half-written file is no checkpoint
     and the previous one is whole. Resumed, then SIGTERM at a random step (exit 143);
@@ -264,6 +266,7 @@ def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_pat
     assert_same_run(reference, run_dir)
 
 
+@pytest.mark.slow
 def test_non_finite_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     proc = _run("-m", "ddpg_jax.cli", "train", "--run-dir", str(run_dir), "--total-steps", "900",
@@ -374,6 +377,7 @@ def test_checkpoint_holds_the_whole_run(reference):
         load_checkpoint(path, {"x": np.zeros(1)})
 
 
+@pytest.mark.slow
 def test_prioritized_nstep_stop_and_resume_is_bitwise_identical(tmp_path):
     """The sum tree, the β schedule and the n-step windows resume exactly too."""
     config = CONFIG.replace(buffer="prioritized", n_step=3)

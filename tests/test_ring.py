@@ -23,6 +23,7 @@ def _compiled(capacity: int):
 
 
 @given(capacity=st.integers(1, 12), n_adds=st.integers(1, 40), seed=st.integers(0, 2**16))
+@pytest.mark.slow
 def test_contents_wrap_and_sampling_only_written(capacity, n_adds, seed):
     buf, add, sample_fn = _compiled(capacity)
     state = buf.init(_item(0))

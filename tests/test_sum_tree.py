@@ -59,6 +59,7 @@ op = st.one_of(
 
 
 @given(shape=st.sampled_from(SHAPES), ops=st.lists(op, min_size=1, max_size=8))
+@pytest.mark.slow
 def test_random_operation_sequences_match_numpy(shape, ops):
     capacity, fanout = shape
     tree_fns, update, find = fns(capacity, fanout)
@@ -83,6 +84,7 @@ def test_random_operation_sequences_match_numpy(shape, ops):
         check_structure(tree_fns, tree_np)
 
 
+@pytest.mark.slow
 def test_eager_equals_jit():
     tree_fns, update, find = fns(37, 8)
     rng = np.random.default_rng(0)

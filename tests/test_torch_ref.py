@@ -165,6 +165,7 @@ def make_jax_batch(batch, gamma):
                  gamma * (1.0 - jnp.asarray(batch.done[:, 0].numpy())))
 
 
+@pytest.mark.slow
 def test_initialisation_matches_torch_distribution():
     """Kolmogorov-Smirnov, JAX's init against torch's, for every weight and bias of both
     networks (64 initialisations each side, pooled per layer)."""

@@ -6,7 +6,7 @@ import pytest
 from ddpg_jax.config import Config
 from ddpg_jax.loop import train
 from ddpg_jax.runlog import read_metrics
-from ddpg_jax.tracking import check, crc32c
+from ddpg_jax.tracking import check, crc32c, make_tracker
 
 TINY = dict(hidden_sizes=(32, 32), buffer_size=2_000, batch_size=32, learning_starts=32,
             eval_every=250, eval_episodes=2, log_every=100, checkpoint_every=0)
@@ -19,6 +19,31 @@ def test_crc32c_and_track_names():
         check("visdom")
 
 
+def test_tracker_writes_records_tensorboard_reads_back(tmp_path):
+    tb = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator",
+                             reason="the tensorboard extra is not installed "
+                             "(pip install -e '.[tensorboard]'): no reader for the event files")
+    tracker = make_tracker("tensorboard", tmp_path)
+    tracker.write({"kind": "eval", "step": 0, "mean_return": -1200.5, "mean_length": 200.0})
+    tracker.write({"kind": "episode", "episode": 1, "step": 200, "return": -1100.25, "length": 200})
+    tracker.write({"kind": "train", "step": 300, "updates": 173, "critic_loss": 0.5,
+                   "actor_loss": 3.0, "q_mean": "nan"})
+    tracker.write({"kind": "train", "step": 400, "updates": 273, "critic_loss": 0.25,
+                   "actor_loss": 2.0, "q_mean": -2.0})
+    tracker.close()
+    events = tb.EventAccumulator(str(tmp_path / "tensorboard"))
+    events.Reload()
+    assert set(events.Tags()["scalars"]) == {
+        "eval/mean_return", "eval/mean_length", "charts/episodic_return", "charts/episodic_length",
+        "train/updates", "losses/qf1_loss", "losses/actor_loss", "losses/qf1_values", "charts/SPS"}
+    assert [(e.step, e.value) for e in events.Scalars("charts/episodic_return")] == [(200, -1100.25)]
+    assert [(e.step, e.value) for e in events.Scalars("losses/qf1_loss")] == [(300, 0.5), (400, 0.25)]
+    q = [(e.step, e.value) for e in events.Scalars("losses/qf1_values")]
+    assert q[0][0] == 300 and np.isnan(q[0][1]) and q[1] == (400, -2.0)
+    assert [e.step for e in events.Scalars("charts/SPS")] == [300, 400]
+
+
+@pytest.mark.slow
 def test_tensorboard_events_hold_the_records_and_change_no_metrics(tmp_path):
     pytest.importorskip("tensorboard", reason="the tensorboard extra is not installed "
                         "(pip install -e '.[tensorboard]'): no reader for the event files")

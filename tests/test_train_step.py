@@ -107,6 +107,7 @@ def test_warmup_actions_are_uniform_then_policy():
     del rng
 
 
+@pytest.mark.slow
 def test_jitted_init_equals_eager_init():
     # The loop jits the init (one compile instead of hundreds of eager ops); the state,
     # and so every number of a run, must be the same bit for bit.
