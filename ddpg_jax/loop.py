@@ -58,7 +58,7 @@ from ddpg_jax.envs import (
 from ddpg_jax.evaluate import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.runlog import RunLog, rewind
-from ddpg_jax.tracking import TENSORBOARD_DIR, check, make_tracker
+from ddpg_jax.tracking import TENSORBOARD_DIR, check_track, make_tracker
 from ddpg_jax.train_step import HEALTH_FIELDS, TrainState, TrainStep, make_train_step
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
@@ -425,7 +425,7 @@ def train(
     """
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other; allowed: one of them")
-    check(track)
+    check_track(track)
     env, spec = make_env(config.env_id)  # fails early on a bad id or action space
     try:
         return _train(config, run_dir, env, spec, overwrite, resume, progress, quiet, track)

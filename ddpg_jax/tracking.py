@@ -45,7 +45,7 @@ TAGS = {
 SKIP = {"kind", "step", "episode"}  # the x axis and counters, not quantities
 
 
-def check(kind: str | None) -> None:
+def check_track(kind: str | None) -> None:
     """Raises ValueError unless ``kind`` is None or one of ``TRACKERS``."""
     if kind is not None and kind not in TRACKERS:
         allowed = " or ".join(repr(k) for k in TRACKERS)
@@ -54,7 +54,7 @@ def check(kind: str | None) -> None:
 
 def make_tracker(kind: str | None, run_dir: str | Path) -> TensorBoardTracker | None:
     """The tracker ``kind`` for ``run_dir`` (None: no tracking)."""
-    check(kind)
+    check_track(kind)
     return None if kind is None else TensorBoardTracker(Path(run_dir) / TENSORBOARD_DIR)
 
 

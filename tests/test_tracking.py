@@ -6,7 +6,7 @@ import pytest
 from ddpg_jax.config import Config
 from ddpg_jax.loop import train
 from ddpg_jax.runlog import read_metrics
-from ddpg_jax.tracking import check, crc32c, make_tracker
+from ddpg_jax.tracking import check_track, crc32c, make_tracker
 
 TINY = dict(hidden_sizes=(32, 32), buffer_size=2_000, batch_size=32, learning_starts=32,
             eval_every=250, eval_episodes=2, log_every=100, checkpoint_every=0)
@@ -14,9 +14,9 @@ TINY = dict(hidden_sizes=(32, 32), buffer_size=2_000, batch_size=32, learning_st
 
 def test_crc32c_and_track_names():
     assert crc32c(b"123456789") == 0xE3069283  # the standard check value of CRC-32C
-    check(None), check("tensorboard")
+    check_track(None), check_track("tensorboard")
     with pytest.raises(ValueError, match="track='visdom' is invalid; allowed: 'tensorboard'"):
-        check("visdom")
+        check_track("visdom")
 
 
 def test_tracker_writes_records_tensorboard_reads_back(tmp_path):
