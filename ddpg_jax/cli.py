@@ -21,10 +21,11 @@ import json
 import sys
 import traceback
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
+from ddpg_jax import __version__, compile_cache
 from ddpg_jax.config import MAX_EVAL_EPISODES, UINT32_MAX, Config
 
 COMMANDS = {
@@ -32,6 +33,7 @@ COMMANDS = {
     "evaluate": "evaluate a run's checkpoint deterministically (optionally render a video)",
     "plot": "plot the learning curves of one or more runs",
     "parity": "compare the JAX agent with the PyTorch reference, number for number",
+    "info": "print the versions of the packages, the devices JAX sees and the compilation cache",
 }
 
 
@@ -41,16 +43,27 @@ class TrainArgs:
     checkpoints/, eval.json, rewards.png, timing.json)."""
 
     cfg: Annotated[Config, tyro.conf.OmitArgPrefixes, tyro.conf.arg(name="")]
-    config: Path | None = None
-    """TOML file of config fields (field = value); flags given on the command line override it."""
-    run_dir: Path | None = None
-    """Where to write the run (default: runs/ENV_ID-seedSEED)."""
+    config: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
+    """TOML file of config fields (field = value), or a run's config.json; flags given on the command line override it."""
+    run_dir: Annotated[
+        Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: runs/ENV_ID-seedSEED)")
+    ] = None
+    """Where to write the run."""
     overwrite: bool = False
     """Replace an earlier run's files in --run-dir."""
-    resume: Path | None = None
+    resume: Annotated[Path | None, tyro.conf.arg(metavar="DIR")] = None
     """Continue the run in this directory from its newest checkpoint, with its config; only --total-steps, --checkpoint-every and --keep-checkpoints may change."""
     progress: bool = True
     """Show a progress bar when stderr is a terminal."""
+    track: Literal["tensorboard"] | None = None
+    """Also write the records of metrics.jsonl as TensorBoard event files, to RUN_DIR/tensorboard (view: tensorboard --logdir runs)."""
+    print_config: bool = False
+    """Print the effective config (the file and every flag applied) as TOML, and exit without training."""
+    compile_cache: Annotated[
+        str | None,
+        tyro.conf.arg(metavar="DIR|off", help_behavior_hint="(default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)"),
+    ] = None
+    """JAX's persistent compilation cache, so a second run of the same shapes skips compiling; off turns it off."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -96,7 +109,7 @@ def _train(argv: list[str]) -> int:
 
         base = resume_config(known.resume)
     else:
-        base = Config.from_toml(known.config) if known.config else Config()
+        base = Config.from_file(known.config) if known.config else Config()
     args = _parse(
         TrainArgs, argv, TrainArgs(cfg=base, config=known.config, resume=known.resume),
         "ddpg-jax train",
@@ -109,6 +122,10 @@ def _train(argv: list[str]) -> int:
                 "allowed: --resume DIR alone (it continues in place)"
             )
         run_dir = args.resume
+    if args.print_config:
+        print(args.cfg.to_toml(), end="")
+        return 0
+    compile_cache.enable(args.compile_cache)
     from ddpg_jax.loop import (  # after parsing: jax is slow to import
         TrainingDiverged,
         TrainingInterrupted,
@@ -119,7 +136,7 @@ def _train(argv: list[str]) -> int:
     try:
         result = train(
             args.cfg, run_dir, overwrite=args.overwrite, resume=args.resume is not None,
-            progress=None if args.progress else False,
+            progress=None if args.progress else False, track=args.track,
         )
     except TrainingInterrupted as e:
         print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --resume "
@@ -161,6 +178,7 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--video", type=Path, default=None, help="also render one episode to this .gif or .mp4")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
+    parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
     args = parser.parse_args(argv)
     _check_range("episodes", args.episodes, 1, MAX_EVAL_EPISODES)
     _check_range("eval_seed", args.eval_seed, 0, UINT32_MAX)
@@ -169,13 +187,18 @@ def _evaluate(argv: list[str]) -> int:
 
     import jax
 
+    from ddpg_jax.checkpoint import checkpoint_path
     from ddpg_jax.console import Progress
     from ddpg_jax.envs import make_env
     from ddpg_jax.evaluate import evaluate, render_video
     from ddpg_jax.resources import check_eval_resources
     from ddpg_jax.resume import load_run
+    from ddpg_jax.rundir import CHECKPOINT_DIR
 
+    compile_cache.enable(args.compile_cache)
     config, ts, state = load_run(args.run_dir, args.checkpoint)
+    step = int(state.env_steps)
+    checkpoint = args.checkpoint or checkpoint_path(args.run_dir / CHECKPOINT_DIR, step)
     act = jax.jit(ts.agent.act)
 
     def policy(obs):
@@ -190,21 +213,22 @@ def _evaluate(argv: list[str]) -> int:
     bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
                    fields=())
     try:
-        result = evaluate(policy, config.env_id, episodes, seed,
-                          progress=lambda n: bar.update(n))
+        metrics = evaluate(policy, config.env_id, episodes, seed, progress=lambda n: bar.update(n))
     finally:
         bar.stop()
+    result = {"checkpoint": str(checkpoint), "step": step, **metrics}
     if args.video:
         result["video"] = str(render_video(policy, config.env_id, args.video, seed=seed))
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
     else:
-        print(f"{config.env_id}, {episodes} episodes from seed {seed}")
-        for key in ("mean_return", "std_return", "upright_share", "mean_abs_torque", "mean_steps"):
-            if key in result:
-                print(f"  {key:<16} {result[key]:10.3f}")
+        print(f"{config.env_id}: checkpoint {checkpoint} (step {step}), {episodes} episodes "
+              f"from seed {seed}")
+        for key, value in result.items():
+            if isinstance(value, float):
+                print(f"  {key:<24} {value:10.3f}")
         if args.video:
-            print(f"  video            {result['video']}")
+            print(f"  {'video':<24} {result['video']}")
     return 0
 
 
@@ -225,16 +249,18 @@ def _check_video(path: Path) -> None:
 def _plot(argv: list[str]) -> int:
     parser = _Parser(prog="ddpg-jax plot", description=COMMANDS["plot"])
     parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
-    parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
-    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes")
+    parser.add_argument("--out", type=Path, default=None, help="the PNG to write (default: RUN_DIR/rewards.png for one run, "
+                        "plot.png beside the first run for several, e.g. runs/plot.png)")
+    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes (default: 10)")
     args = parser.parse_args(argv)
     if args.window < 1:
         raise ValueError(f"window={args.window!r} is invalid; allowed: an integer >= 1")
     from ddpg_jax.atomic import check_writable
-    from ddpg_jax.plotting import plot_path, plot_runs
+    from ddpg_jax.plotting import default_plot_path, plot_path, plot_runs
 
-    check_writable(plot_path(args.out))  # before reading the runs
-    print(f"wrote {plot_runs(args.run_dirs, args.out, window=args.window)}")
+    out = args.out or default_plot_path(args.run_dirs)
+    check_writable(plot_path(out))  # before reading the runs
+    print(f"wrote {plot_runs(args.run_dirs, out, window=args.window)}")
     return 0
 
 
@@ -256,7 +282,7 @@ def _parity(argv: list[str]) -> int:
         raise ValueError(f"run={args.run!r} is invalid; allowed: an integer >= 0")
     from ddpg_jax.parity import format_report, run_parity
 
-    config = Config.from_toml(args.config) if args.config else Config()
+    config = Config.from_file(args.config) if args.config else Config()
     overrides = {"buffer": args.buffer, "n_step": args.n_step}
     config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
     report = run_parity(config, steps=args.steps, dtype=args.dtype, run_steps=args.run)
@@ -265,8 +291,23 @@ def _parity(argv: list[str]) -> int:
     return 0 if report.ok else 1
 
 
+def _info(argv: list[str]) -> int:
+    argparse.ArgumentParser(prog="ddpg-jax info", description=COMMANDS["info"]).parse_args(argv)
+    from ddpg_jax.info import collect
+
+    found = collect()
+    for name, version in found["versions"].items():
+        print(f"{name:<13} {version or 'not installed'}")
+    print(f"{'backend':<13} {found['backend']}")
+    print(f"{'devices':<13} {', '.join(found['devices'])}")
+    cache = found["compilation_cache"]
+    print(f"{'compile cache':<13} {cache or f'off ({compile_cache.ENV_VAR}=off)'}")
+    return 0
+
+
 def _usage() -> str:
-    lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)", "", "commands:"]
+    lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)",
+             "       ddpg-jax --version", "", "commands:"]
     lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -302,8 +343,12 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        print(f"ddpg-jax {__version__}")
+        return 0
     command, rest = argv[0], argv[1:]
-    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity}
+    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity,
+                "info": _info}
     if command not in handlers:
         print(f"ddpg-jax: unknown command {command!r}; allowed: {', '.join(handlers)}", file=sys.stderr)
         return 2

@@ -12,8 +12,10 @@ The defaults of the algorithm's hyperparameters are the original tutorial's tabl
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -175,20 +177,66 @@ class Config:
     @classmethod
     def from_toml(cls, path: str | Path) -> Config:
         """Loads a config from a TOML file of ``field = value`` lines (a [ddpg] table also works)."""
-        path = Path(path)
-        try:
-            with path.open("rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError:
-            raise ValueError(f"config file {str(path)!r} does not exist") from None
-        except OSError as e:
-            raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as e:
-            # ValueError: e.g. an integer literal over Python's digit limit.
-            raise ValueError(f"config file {str(path)!r} is not valid TOML: {_short(str(e))}") from None
+        data = _read(Path(path), "TOML", lambda raw: tomllib.loads(raw.decode("utf-8")))
         if set(data) == {"ddpg"} and isinstance(data["ddpg"], dict):
             data = data["ddpg"]
         return cls.from_dict(data, source=f"config file {str(path)!r}")
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Config:
+        """Loads a config from a TOML file, or from a ``.json`` file such as a run's own
+        ``config.json`` (so a run can be repeated from its directory)."""
+        if Path(path).suffix.lower() != ".json":
+            return cls.from_toml(path)
+        data = _read(Path(path), "JSON", lambda raw: json.loads(raw.decode("utf-8")))
+        return cls.from_dict(data, source=f"config file {str(path)!r}")
+
+    def to_toml(self) -> str:
+        """The config as TOML ``field = value`` lines, in field order; ``from_toml`` reads
+        it back to an equal config.
+
+        Written here rather than with a TOML library: the config is flat (strings,
+        booleans, integers, floats and one list of integers), which takes a few lines.
+        """
+        return "".join(f"{name} = {_toml_value(value)}\n" for name, value in self.to_dict().items())
+
+
+def _read(path: Path, language: str, parse: Callable[[bytes], Any]) -> Any:
+    """``parse`` of the file's bytes, with one-line errors naming the file."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"config file {str(path)!r} does not exist") from None
+    except OSError as e:
+        raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
+    try:
+        return parse(raw)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
+        # ValueError: e.g. an integer literal over Python's digit limit.
+        raise ValueError(f"config file {str(path)!r} is not valid {language}: {_short(str(e))}") from None
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)  # Python's shortest round-trip repr is valid TOML (finite floats)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return _toml_string(str(value))
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string: backslash, quote and control characters escaped."""
+    out = []
+    for ch in text:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 def _short(text: str, limit: int = 80) -> str:

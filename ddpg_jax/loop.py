@@ -39,6 +39,7 @@ from ddpg_jax.resources import check_resources
 from ddpg_jax.resume import Counters, ResumePoint, non_finite_parts, resume_point, save_point
 from ddpg_jax.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog
+from ddpg_jax.tracking import check_track, make_tracker
 from ddpg_jax.train_step import HEALTH_FIELDS, HostStep, TrainStep, make_host_step, train_step_for
 
 # The StepInfo fields a "train" record logs.
@@ -67,6 +68,7 @@ def train(
     resume: bool = False,
     progress: bool | None = None,
     quiet: bool = False,
+    track: str | None = None,
 ) -> dict[str, Any]:
     """Trains DDPG on ``config.env_id`` and writes the run directory.
 
@@ -85,6 +87,8 @@ def train(
         ``total_steps``).
       progress: show a progress bar (default: when stderr is a terminal).
       quiet: print nothing (not even the per-evaluation lines).
+      track: also mirror the records to a tracker (``"tensorboard"``: event files in
+        ``run_dir/tensorboard``); the metrics files are the same either way.
 
     Returns:
       The final evaluation (as in ``eval.json``) plus ``steps_per_second``.
@@ -98,6 +102,7 @@ def train(
     """
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other; allowed: one of them")
+    check_track(track)
     env, spec = make_env(config.env_id)  # fails early on a bad id or action space
     try:
         check_resources(config, spec)
@@ -112,7 +117,7 @@ def train(
             if progress is None:
                 progress = sys.stderr.isatty() and not quiet
             run = _Run(config, env, spec, ts, run_dir, start, Progress(
-                config.total_steps, progress, start.counters.step if start else 0), quiet)
+                config.total_steps, progress, start.counters.step if start else 0), quiet, track)
             return run.train()
     finally:
         env.close()
@@ -133,11 +138,13 @@ class _Run:
     device state, the next action and its observation, the counters, and the files."""
 
     def __init__(self, config: Config, env, spec: EnvSpec, ts: TrainStep, run_dir: Path,
-                 start: ResumePoint | None, bar: Progress, quiet: bool):
-        self.config, self.env, self.spec, self.ts = config, env, spec, ts
+                 start: ResumePoint | None, bar: Progress, quiet: bool, track: str | None = None):
+        self.config, self.env, self.spec, self.ts, self.track = config, env, spec, ts, track
         self.run_dir, self.ckpt_dir, self.bar, self.quiet = run_dir, run_dir / CHECKPOINT_DIR, bar, quiet
         if start is None:
-            self.state, self.action, self.obs = ts.init(jax.random.PRNGKey(config.seed)), None, None
+            # One compile instead of hundreds of eager ops (and one cache entry).
+            self.state = jax.jit(ts.init)(jax.random.PRNGKey(config.seed))
+            self.action, self.obs = None, None
             self.c, self.last_saved = Counters(), None
         else:
             self.state, self.action, self.obs = start.state, start.action, start.obs
@@ -156,7 +163,7 @@ class _Run:
         return time.perf_counter() - self.t_start
 
     def train(self) -> dict[str, Any]:
-        with RunLog(self.run_dir) as self.log, StopSignals() as signals, \
+        with RunLog(self.run_dir, make_tracker(self.track, self.run_dir)) as self.log, StopSignals() as signals, \
                 contextlib.ExitStack() as stack:
             stack.callback(self.bar.stop)
             if self.action is None:
@@ -253,7 +260,8 @@ class _Run:
         self.log.write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
         self.c.evals.append({"step": step, **result})
         if not self.quiet:
-            extra = f", upright {result['upright_share']:.2f}" if "upright_share" in result else ""
+            share = result.get("pendulum_upright_share")
+            extra = "" if share is None else f", upright {share:.2f}"
             self.bar.log(f"step {step:>7d}  eval return {result['mean_return']:8.1f} "
                          f"± {result['std_return']:5.1f}{extra}")
         self.bar.update(step, ev=result["mean_return"])

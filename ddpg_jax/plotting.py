@@ -2,22 +2,45 @@
 
 The figure is written atomically (``atomic.atomic_open``); a metrics file that holds no
 curve, or a record without its fields, is refused naming the file and the field.
+matplotlib is imported when a figure is drawn, not with this module: importing it takes
+a few tenths of a second, which every command that never draws would pay.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # files only; no display needed
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
+from ddpg_jax.atomic import atomic_open
+from ddpg_jax.runlog import read_metrics
 
-from ddpg_jax.atomic import atomic_open  # noqa: E402
-from ddpg_jax.runlog import read_metrics  # noqa: E402
+NOISE_NOTE = ("Training returns include the exploration noise (and usually sit below the "
+              "evaluation); the evaluation runs the deterministic policy, without noise, "
+              "from fixed start states.")
+
+
+def default_plot_path(run_dirs: Sequence[str | Path]) -> Path:
+    """Where ``ddpg-jax plot`` writes without ``--out``: ``RUN_DIR/rewards.png`` for one
+    run (the figure ``train`` writes), ``plot.png`` beside the first run for several."""
+    first = Path(run_dirs[0])
+    return first / "rewards.png" if len(run_dirs) == 1 else first.parent / "plot.png"
+
+
+def figure_title(run_dirs: Sequence[str | Path]) -> str:
+    """The environment ids of the runs (from each run's config.json), for the title."""
+    ids = []
+    for run_dir in run_dirs:
+        try:
+            env_id = json.loads((Path(run_dir) / "config.json").read_text())["env_id"]
+        except (OSError, ValueError, KeyError, TypeError):
+            env_id = "unknown environment"
+        if env_id not in ids:
+            ids.append(str(env_id))
+    runs = f"{len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''}"
+    return f"DDPG on {', '.join(ids)} ({runs})"
 
 # Fields of the plotted records: kind -> the numeric fields read from each.
 # How runlog writes non-finite floats (JSON has no NaN).
@@ -47,6 +70,8 @@ def plot_path(out: str | Path) -> Path:
     if not out.suffix or out.is_dir():
         out = out.with_name(out.name + ".png")
     fmt = out.suffix[1:].lower()
+    from matplotlib.backend_bases import FigureCanvasBase  # deferred: see the module docstring
+
     supported = FigureCanvasBase.get_supported_filetypes()
     if fmt not in supported:
         raise ValueError(f"out={str(out)!r} has suffix {out.suffix!r}; allowed: "
@@ -104,6 +129,11 @@ def plot_runs(
     """
     out = plot_path(out)
     series = [_series(run_dir) for run_dir in run_dirs]  # every file checked before drawing
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only; no display needed
+    import matplotlib.pyplot as plt
+
     fig, (ax_train, ax_eval) = plt.subplots(1, 2, figsize=(12, 4.5))
     for i, (run_dir, s) in enumerate(zip(run_dirs, series)):
         label = labels[i] if labels else Path(run_dir).name
@@ -117,15 +147,17 @@ def plot_runs(
             steps, mean, std = evals["step"], evals["mean_return"], evals["std_return"]
             ax_eval.plot(steps, mean, color=color, marker="o", ms=3, label=label)
             ax_eval.fill_between(steps, mean - std, mean + std, color=color, alpha=0.15)
-    ax_train.set(xlabel="environment steps", ylabel="episode return",
+    ax_train.set(xlabel="environment steps", ylabel="episode return (with exploration noise)",
                  title=f"Training episodes (faint: raw; line: moving average of {window})")
     ax_eval.set(xlabel="environment steps", ylabel="mean return (± std)",
                 title="Deterministic evaluation")
     for ax in (ax_train, ax_eval):
         ax.grid(alpha=0.3)
-        if len(run_dirs) <= 10:
+        if len(run_dirs) <= 10 and ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.suptitle(figure_title(run_dirs))
+    fig.text(0.5, 0.01, NOISE_NOTE, ha="center", va="bottom", fontsize=8, color="0.35")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         with atomic_open(out, "wb") as f:

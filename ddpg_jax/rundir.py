@@ -19,7 +19,7 @@ from pathlib import Path
 from ddpg_jax.config import Config
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
-             "checkpoint.npz", "rewards.png", "timing.json")
+             "checkpoint.npz", "rewards.png", "timing.json", "tensorboard")  # tracking.TENSORBOARD_DIR
 CHECKPOINT_DIR = "checkpoints"
 # Written last, in this order: a run that has all of them has finished.
 FINAL_FILES = ("eval.json", "rewards.png", "timing.json")

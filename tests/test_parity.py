@@ -67,12 +67,14 @@ def test_one_update_float64():
 
 
 @pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-4), ("float64", 1e-10)])
+@pytest.mark.slow
 def test_500_updates(dtype, tolerance):
     report = parity.compare_updates(SMALL, steps=500, dtype=dtype)
     assert report.worst(500) <= tolerance, parity.format_updates(report)
     assert report.ok
 
 
+@pytest.mark.slow
 def test_recording_step_reports_the_draws_of_the_unchanged_step():
     """The parity side's wrapper re-derives the step's draws from its key: the same
     action as the production step, and the action it reports is explained by them."""
@@ -115,6 +117,7 @@ def test_recorded_uniform_is_the_warm_up_action():
     np.testing.assert_array_equal(action, draws.uniform)
 
 
+@pytest.mark.slow
 def test_training_run_float64_ou_bootstrapping():
     """2 000 Pendulum steps (10 episodes), OU noise, bootstrapping through truncation."""
     config = Config(hidden_sizes=(64, 64), total_steps=2000)
@@ -124,6 +127,7 @@ def test_training_run_float64_ou_bootstrapping():
     assert max(r.stages[2000][1] for r in report.params) <= 1e-6
 
 
+@pytest.mark.slow
 def test_training_run_float64_gaussian_tutorial_done_and_warmup():
     """The other switches: Gaussian noise, the tutorial's done = terminated or truncated,
     300 warm-up steps of uniform actions."""
@@ -164,6 +168,7 @@ PER_ROWS = {"weights", "td_error", "priorities p^a", "batch reward", "batch disc
 
 
 @pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-5), ("float64", 1e-12)])
+@pytest.mark.slow
 def test_one_prioritized_n_step_update(dtype, tolerance):
     """The weighted critic loss, TD errors, weights, n-step targets and the priorities set
     after the update, and the whole state after it, at the default networks."""
@@ -186,6 +191,7 @@ def test_one_prioritized_n_step_update(dtype, tolerance):
     # Uniform 3-step replay has no such feedback: 500 updates in float32.
     (SMALL.replace(n_step=3, buffer_size=700), "float32", 500, 1e-4),
 ])
+@pytest.mark.slow
 def test_many_replay_updates(config, dtype, steps, tolerance):
     report = parity.compare_updates(config, steps=steps, dtype=dtype)
     assert report.worst(steps) <= tolerance and report.ok, parity.format_updates(report)
@@ -196,6 +202,7 @@ def test_many_replay_updates(config, dtype, steps, tolerance):
         assert report.slot_mismatches <= (0 if dtype == "float64" else report.allowed_mismatches)
 
 
+@pytest.mark.slow
 def test_training_run_float64_prioritized_n_step_wrapping():
     """2 000 Pendulum steps into a ring of 1 500 with prioritized replay, 3-step returns
     and the tutorial's done: new items at the maximum priority as their windows complete,
@@ -226,6 +233,7 @@ def test_cli_parity_prints_the_table_and_exits_1_on_a_broken_tolerance(small_con
     assert "TOLERANCE BROKEN" in out and "!" in out
 
 
+@pytest.mark.slow
 def test_cli_parity_with_prioritized_n_step_replay(small_config, capsys):
     argv = ["parity", "--steps", "2", "--config", str(small_config), "--buffer", "prioritized", "--n-step", "3"]
     assert cli.main(argv) == 0
@@ -246,6 +254,7 @@ def test_cli_parity_rejects_bad_arguments(capsys):
     assert e.value.code == 2
 
 
+@pytest.mark.slow
 def test_cli_parity_in_a_subprocess(small_config):
     import subprocess
     import sys

@@ -164,3 +164,16 @@ def test_first_action_and_step_return_the_same_types():
     _, action2, info = jax.jit(host.step)(state, _packed(host, np.random.default_rng(0)))
     assert type(first) is type(info) and action.shape == action2.shape == (1,)
     assert (np.asarray(first.indices) == -1).all() and float(first.critic_loss) == 0.0
+
+
+@pytest.mark.slow
+def test_jitted_init_equals_eager_init():
+    # The loop jits the init (one compile instead of hundreds of eager ops); the state,
+    # and so every number of a run, must be the same bit for bit.
+    config = Config(buffer="prioritized", n_step=3, noise="gaussian", hidden_sizes=(64, 32))
+    ts = train_step_for(config, 3, 1)
+    key = jax.random.PRNGKey(7)
+    eager, jitted = jax.tree.leaves(ts.init(key)), jax.tree.leaves(jax.jit(ts.init)(key))
+    assert len(eager) == len(jitted)
+    for a, b in zip(eager, jitted):
+        assert a.dtype == b.dtype and np.array_equal(np.asarray(a), np.asarray(b))
