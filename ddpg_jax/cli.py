@@ -190,8 +190,7 @@ def _evaluate(argv: list[str]) -> int:
     bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
                    fields=())
     try:
-        result = evaluate(policy, config.env_id, episodes, seed,
-                          progress=lambda n: bar.update(n))
+        result = evaluate(policy, config.env_id, episodes, seed, progress=bar.update)
     finally:
         bar.stop()
     if args.video:
