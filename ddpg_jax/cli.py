@@ -213,7 +213,7 @@ def _evaluate(argv: list[str]) -> int:
     bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
                    fields=())
     try:
-        metrics = evaluate(policy, config.env_id, episodes, seed, progress=lambda n: bar.update(n))
+        metrics = evaluate(policy, config.env_id, episodes, seed, progress=bar.update)
     finally:
         bar.stop()
     result = {"checkpoint": str(checkpoint), "step": step, **metrics}
