@@ -92,7 +92,9 @@ def plot_runs(
             ax.legend(fontsize=8)
     fig.suptitle(figure_title(run_dirs))
     fig.text(0.5, 0.01, NOISE_NOTE, ha="center", va="bottom", fontsize=8, color="0.35")
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    # Fixed margins rather than tight_layout, which lays the text out twice and is a
+    # tenth of a second of every short run.
+    fig.subplots_adjust(left=0.075, right=0.985, bottom=0.17, top=0.86, wspace=0.22)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
