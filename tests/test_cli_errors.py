@@ -135,8 +135,10 @@ def test_evaluate_bad_arguments(run, capsys, args, says):
 def test_usage_errors_are_one_line(capsys):
     assert main(["evaluate"]) == 2
     assert "required: run_dir" in _one_line(capsys, "evaluate")
-    assert main(["plot", "somewhere"]) == 2
-    assert "required: --out" in _one_line(capsys, "plot")
+    assert main(["plot"]) == 2
+    assert "required: run_dirs" in _one_line(capsys, "plot")
+    assert main(["plot", "somewhere", "--window"]) == 2  # --out has a default; --window takes a value
+    assert "--window: expected one argument" in _one_line(capsys, "plot")
 
 
 def test_non_finite_checkpoint_is_refused(run, capsys):
