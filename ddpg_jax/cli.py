@@ -190,7 +190,7 @@ def _evaluate(argv: list[str]) -> int:
     from ddpg_jax.checkpoint import checkpoint_path
     from ddpg_jax.console import Progress
     from ddpg_jax.envs import make_env
-    from ddpg_jax.evaluate import evaluate, render_video
+    from ddpg_jax.evaluation import evaluate, render_video
     from ddpg_jax.resources import check_eval_resources
     from ddpg_jax.resume import load_run
     from ddpg_jax.rundir import CHECKPOINT_DIR

@@ -33,7 +33,7 @@ from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress, StopSignals
 from ddpg_jax.envs import EnvSpec, EnvStep, can_snapshot_mid_episode, make_env, step_env
-from ddpg_jax.evaluate import convergence_step, evaluate
+from ddpg_jax.evaluation import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.resources import check_resources
 from ddpg_jax.resume import Counters, ResumePoint, non_finite_parts, resume_point, save_point

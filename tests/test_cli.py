@@ -131,7 +131,7 @@ def test_version_and_info():
 
 def test_training_imports_neither_matplotlib_nor_torch_up_front():
     # matplotlib is imported when the figure is drawn, torch only by parity.
-    code = ("import sys, ddpg_jax.cli, ddpg_jax.loop, ddpg_jax.evaluate; "
+    code = ("import sys, ddpg_jax.cli, ddpg_jax.loop, ddpg_jax.evaluation; "
             "print([m for m in ('matplotlib', 'torch') if m in sys.modules])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import ddpg_jax.evaluate
+import ddpg_jax.evaluation
 from ddpg_jax.checkpoint import list_checkpoints
 from ddpg_jax.cli import main
 from ddpg_jax.config import MAX_EVAL_EPISODES, Config
@@ -107,7 +107,7 @@ def test_output_paths_are_checked_before_the_work(run, tmp_path, capsys, monkeyp
     def never(*args, **kw):
         raise AssertionError("the evaluation ran before the output path was checked")
 
-    monkeypatch.setattr(ddpg_jax.evaluate, "evaluate", never)
+    monkeypatch.setattr(ddpg_jax.evaluation, "evaluate", never)
     (tmp_path / "file").write_text("x")
     for argv, command in (
         (["evaluate", str(run), "--video", str(tmp_path / "file" / "v.gif")], "evaluate"),

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from ddpg_jax.evaluate import convergence_step, evaluate, render_video
+from ddpg_jax.evaluation import convergence_step, evaluate, render_video
 from ddpg_jax.stats import first_step_at_or_above
 
 

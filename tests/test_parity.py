@@ -249,9 +249,8 @@ def test_cli_parity_rejects_bad_arguments(capsys):
     assert "steps=0 is invalid" in capsys.readouterr().err
     assert cli.main(["parity", "--n-step", "0"]) == 2
     assert "n_step=0 is invalid" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        cli.main(["parity", "--dtype", "float16"])
-    assert e.value.code == 2
+    assert cli.main(["parity", "--dtype", "float16"]) == 2  # one line, no usage block
+    assert "invalid choice: 'float16'" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -236,7 +236,7 @@ def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile(tmp_path):
     ("per_beta0", 1.5, r"a number in \[0, 1\]"),
     ("per_beta0", -0.1, r"a number in \[0, 1\]"),
     ("per_beta_steps", 0, "an integer >= 1"),
-    ("per_eps", 0.0, "a number > 0"),
+    ("per_eps", 0.0, r"a number >= 1.175e-38 \(float32's smallest normal\)"),
     ("n_step", 2.0, "an integer"),
 ])
 def test_config_rejects_invalid_replay_settings(field, value, allowed):

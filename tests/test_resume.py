@@ -25,7 +25,7 @@ import ddpg_jax
 from ddpg_jax.checkpoint import CheckpointError, list_checkpoints, load_checkpoint, read_header
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
-from ddpg_jax.evaluate import evaluate
+from ddpg_jax.evaluation import evaluate
 from ddpg_jax.loop import train
 from ddpg_jax.resume import load_run
 

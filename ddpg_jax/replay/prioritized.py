@@ -91,7 +91,7 @@ def make_prioritized_buffer(
     """
     ring = make_ring_buffer(capacity)
     check_n_step(n_step, capacity)
-    check_per(alpha, beta0, beta_steps, capacity=capacity)
+    check_per(alpha, beta0, beta_steps)  # the α bound needs per_eps: Config checks it
     tree_fns = make_sum_tree(capacity, fanout, dtype)
     # The float settings when no Hyperparams are given (a train step passes its own).
     defaults = {"per_alpha": alpha, "beta0_complement": 1.0 - beta0,
