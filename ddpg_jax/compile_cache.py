@@ -20,6 +20,7 @@ The value ``off`` (as the flag or the variable) turns the cache off.
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 ENV_VAR = "DDPG_JAX_CACHE_DIR"  # (JAX_COMPILATION_CACHE_DIR is JAX's own)
@@ -46,10 +47,18 @@ def enable(override: str | os.PathLike | None = None) -> Path | None:
     compilation; it is a no-op when the cache is off.
 
     Returns:
-      The cache directory, or None when the cache is off.
+      The cache directory, or None when the cache is off or cannot be created (then
+      with a warning).
     """
     path = cache_dir(override)
     if path is None:
+        return None
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        # A cache is an optimisation: without one a run compiles, as it would anyway.
+        warnings.warn(f"compilation cache {str(path)!r} cannot be created ({e.strerror or e}); "
+                      f"running without it ({ENV_VAR}=off silences this)", stacklevel=2)
         return None
     import jax
 

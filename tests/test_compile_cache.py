@@ -1,5 +1,7 @@
 from pathlib import Path
 
+import pytest
+
 from ddpg_jax import compile_cache
 
 
@@ -18,3 +20,10 @@ def test_cache_dir_precedence(monkeypatch, tmp_path):
     monkeypatch.setenv("DDPG_JAX_CACHE_DIR", "off")
     assert compile_cache.cache_dir() is None and compile_cache.enable() is None
     assert compile_cache.cache_dir("OFF") is None
+
+
+def test_an_unusable_cache_directory_is_a_warning_not_an_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.warns(UserWarning, match="cannot be created"):
+        assert compile_cache.enable(blocker / "cache") is None
