@@ -13,6 +13,8 @@ noisy), and the table reports medians:
 
 - host loop: env steps/s of ``ddpg_jax.loop.train`` with the default config (Pendulum-v1,
   batch 128, 256-256), after the first (compiling) step, evaluations excluded;
+- the host loop's protocol alone (``envs.step_env`` and the jitted step, no files), with
+  the step called through the packed vector and through the pytree;
 - fused step: µs per jitted call (add + sample + update + next action) with the
   environment left out, synchronising on the action each step as the loop does: through
   the host loop's flat packed vector (``make_host_step``), and with the transition as a
@@ -57,6 +59,37 @@ def fused_step_us(step, state, inputs, n):
         state, action, _ = step(state, *inputs[i % len(inputs)])
         np.asarray(action)
     return state, (time.perf_counter() - t0) / n * 1e6
+
+
+def protocol_sps(ts, host, state, variant, steps):
+    """Env steps/s of the host loop's protocol alone (``envs.step_env`` and one jitted call
+    per step, no files or evaluations), crossing into the step as one packed vector or as
+    the pytree: the choice the loop makes. Returns ``(state, steps/s)``."""
+    from ddpg_jax.envs import make_env, step_env
+
+    env, spec = make_env("Pendulum-v1")
+    obs, _ = env.reset(seed=0)
+    first = jax.jit(ts.first_action)
+    state, action, _ = first(state, obs)
+    call = (jax.jit(host.step, donate_argnums=0) if variant == "packed"
+            else jax.jit(ts.step, donate_argnums=0))
+    t0 = None
+    for i in range(steps + 20):
+        if i == 20:  # compiled and warm
+            t0 = time.perf_counter()
+        a = np.asarray(action)
+        out = step_env(env, spec, a)
+        if variant == "packed":
+            state, action, _ = call(state, host.pack(obs, a, out.reward, out.next_obs, out.terminated,
+                                                     out.truncated, out.policy_obs))
+        else:
+            transition = EnvTransition(obs, a, np.float32(out.reward), out.next_obs,
+                                       np.float32(out.terminated), np.float32(out.truncated))
+            state, action, _ = call(state, transition, out.policy_obs)
+        obs = out.policy_obs
+    np.asarray(action)
+    env.close()
+    return state, steps / (time.perf_counter() - t0)
 
 
 def update_us(update, agent_state, batch, n):
@@ -151,14 +184,19 @@ def main():
     agent_state = ts.init(jax.random.PRNGKey(1)).agent
     agent_state, _ = update_us(update, agent_state, batch, 20)
 
-    rows = {"host_loop_sps": [], "baseline_host_loop_sps": [], "fused_step_us": [],
-            "pytree_step_us": [], "update_us": [], "matmul_gflops": [], "torch_loop_sps": []}
+    rows = {"host_loop_sps": [], "baseline_host_loop_sps": [], "protocol_packed_sps": [],
+            "protocol_pytree_sps": [], "fused_step_us": [], "pytree_step_us": [], "update_us": [],
+            "matmul_gflops": [], "torch_loop_sps": []}
+    proto = {v: jax.tree.map(jnp.copy, state) for v in ("packed", "pytree")}
     with tempfile.TemporaryDirectory() as workdir:
         for r in range(args.rounds):
             state, us = fused_step_us(step, state, packed, args.step_calls)
             rows["fused_step_us"].append(us)
             tree_state, us = fused_step_us(tree_step, tree_state, trees, args.step_calls)
             rows["pytree_step_us"].append(us)
+            for variant in ("packed", "pytree") if r % 2 == 0 else ("pytree", "packed"):
+                proto[variant], sps = protocol_sps(ts, host, proto[variant], variant, args.step_calls)
+                rows[f"protocol_{variant}_sps"].append(sps)
             agent_state, us = update_us(update, agent_state, batch, args.step_calls)
             rows["update_us"].append(us)
             rows["matmul_gflops"].append(matmul_gflops())
@@ -181,6 +219,7 @@ def main():
     if "baseline_host_loop_sps" in med:
         med["host_loop_over_baseline"] = med["host_loop_sps"] / med["baseline_host_loop_sps"]
     med["pytree_over_packed"] = med["pytree_step_us"] / med["fused_step_us"]
+    med["protocol_pytree_over_packed"] = med["protocol_pytree_sps"] / med["protocol_packed_sps"]
     if "torch_loop_sps" in med:
         med["jax_over_torch"] = med["host_loop_sps"] / med["torch_loop_sps"]
     out = {
@@ -206,6 +245,9 @@ def main():
         ("fused step, packed (no env), µs", "fused_step_us", "{:.0f}"),
         ("fused step, pytree (no env), µs", "pytree_step_us", "{:.0f}"),
         ("pytree / packed", "pytree_over_packed", "{:.3f}x"),
+        ("env + step, packed, env steps/s", "protocol_packed_sps", "{:.0f}"),
+        ("env + step, pytree, env steps/s", "protocol_pytree_sps", "{:.0f}"),
+        ("env + step, pytree / packed", "protocol_pytree_over_packed", "{:.3f}x"),
         ("update only (async), µs", "update_us", "{:.0f}"),
         ("FLOPs per fused step (XLA), GFLOP", "step_gflop", "{:.4f}"),
         ("fused step achieves, GFLOP/s", "step_gflops_achieved", "{:.1f}"),
