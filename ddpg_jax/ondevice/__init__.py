@@ -1,0 +1,28 @@
+"""The on-device loop: whole runs under ``lax.scan`` on the JAX Pendulum, many at once.
+
+- ``scan``: the pure pieces (``make_runner``, ``train``, ``train_many``);
+- ``batch``: the runs of one compiled call (configs from seeds and values, names, memory);
+- ``driver``: the host side (segments, progress, run directories, checkpoints, resume).
+"""
+
+from ddpg_jax.ondevice.scan import (
+    ENV_KEY_STREAM,
+    JAX_ENVS,
+    Carry,
+    EvalOut,
+    Result,
+    StepOut,
+    check_env,
+    eval_starts,
+    make_runner,
+    runs_sharding,
+    seed_keys,
+    segments,
+    train,
+    train_many,
+)
+
+__all__ = [
+    "ENV_KEY_STREAM", "JAX_ENVS", "Carry", "EvalOut", "Result", "StepOut", "check_env",
+    "eval_starts", "make_runner", "runs_sharding", "seed_keys", "segments", "train", "train_many",
+]

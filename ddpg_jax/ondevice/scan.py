@@ -1,0 +1,285 @@
+"""A whole training run as one compiled call: the JAX Pendulum, ``lax.scan`` over the same
+fused train step as the host loop, and ``vmap`` over runs.
+
+``make_runner(config)`` returns the run's pure pieces: ``init(key, hyperparams)`` (network
+init, env reset, first action), ``advance(carry, length)`` (``length`` environment steps:
+scale the action, step, reset at an episode end, ``ts.step``) and ``evaluate(actor_params)``
+(the ``eval_episodes`` fixed starts, all vmapped, 200 steps, actor without noise).
+``train(config, key)`` strings them together over the run's segments (``segments``) and
+returns the curves as arrays; the host driver (``ondevice.driver``) calls the same pieces
+one segment at a time, so a chunked run equals a one-call run.
+
+Seeding: ``ts.init(key)`` with ``key = PRNGKey(seed)``, as the host loop does, so a run's
+network init, noise and sampling keys are the host loop's for the same seed. The
+environment's key is ``fold_in(key, ENV_KEY_STREAM)``; each reset splits it once (the
+first reset included), and ``ts.init`` never sees it.
+
+Episode ends: Pendulum never terminates; its 200-step time limit is a truncation, after
+which the environment resets and the stored transition bootstraps (``stored`` in the train
+step, with ``bootstrap_on_truncation``), exactly as the host loop does. So episodes end at
+the multiples of 200 env steps, which ``train`` uses to gather the episode returns.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ddpg_jax.config import Config
+from ddpg_jax.envs import Pendulum, PendulumState, make_pendulum
+from ddpg_jax.evaluate import UPRIGHT_RAD
+from ddpg_jax.train_step import EnvTransition, TrainState, TrainStep, train_step_for
+
+ENV_KEY_STREAM = 1  # the environment's key is fold_in(PRNGKey(seed), ENV_KEY_STREAM)
+JAX_ENVS = ("Pendulum-v1",)
+DEFAULT_CHUNK = 1_000  # steps per segment when neither evaluations nor checkpoints set one
+
+
+class Carry(NamedTuple):
+    """What one environment step hands the next (no batch axis; vmap adds one)."""
+
+    train: TrainState
+    action: jax.Array  # [act_dim] in [-1, 1]: the action to take next
+    env: PendulumState
+    obs: jax.Array  # [obs_dim]: the observation ``action`` is for
+    env_key: jax.Array  # split at each reset
+    ep_return: jax.Array  # float32 []: the current episode's return so far
+
+
+class StepOut(NamedTuple):
+    """Per environment step: ``done`` (bool), the finished episode's return where done
+    (else 0), the step's losses (zeros before learning starts) and the updates so far."""
+
+    done: jax.Array
+    episode_return: jax.Array
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array
+    updates: jax.Array
+
+
+class EvalOut(NamedTuple):
+    """Per evaluation episode ``[eval_episodes]``: return, mean |torque| and upright share
+    (|θ| < 10° in the state each action is taken in), as ``evaluate.evaluate`` counts them."""
+
+    returns: jax.Array
+    abs_torque: jax.Array
+    upright: jax.Array
+
+
+class Result(NamedTuple):
+    """A whole run's curves (vmap puts a runs axis in front of each).
+
+    ``eval_steps [E]`` and ``eval: EvalOut [E, eval_episodes]``; ``episode_returns [N]``
+    of the episodes ending at env steps 200, 400, ...; ``loss_steps [L]`` (multiples of
+    ``log_every``) and ``losses [L, 3]`` (critic loss, actor loss, mean Q at those steps);
+    ``state``, the final ``TrainState``.
+    """
+
+    eval_steps: jax.Array
+    eval: EvalOut
+    episode_returns: jax.Array
+    loss_steps: jax.Array
+    losses: jax.Array
+    state: TrainState
+
+
+class Runner(NamedTuple):
+    init: Any
+    advance: Any
+    evaluate: Any
+    ts: TrainStep
+    env: Pendulum
+
+
+def check_env(env_id: str) -> None:
+    """Raises ``ValueError`` unless ``env_id`` has a JAX environment."""
+    if env_id not in JAX_ENVS:
+        raise ValueError(
+            f"env_id={env_id!r} has no JAX environment for the on-device loop; allowed: "
+            f"{', '.join(map(repr, JAX_ENVS))} (other environments train with the host loop, "
+            "without --on-device)"
+        )
+
+
+def eval_starts(env_id: str, episodes: int, eval_seed: int) -> np.ndarray:
+    """``[episodes, 2]`` (θ, θ̇) of Gymnasium's ``reset(seed=eval_seed + i)``: the fixed
+    starts of ``evaluate.evaluate``, read once on the host."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    starts = []
+    for i in range(episodes):
+        env.reset(seed=eval_seed + i)
+        starts.append(np.asarray(env.unwrapped.state, np.float64))
+    env.close()
+    return np.stack(starts)
+
+
+def init_train_state(ts: TrainStep, key: jax.Array, hyperparams: Any = None) -> TrainState:
+    """``ts.init(key)``, or ``ts.init(key, hyperparams)`` where they are given (vmapped
+    float hyperparameters, ``ddpg_jax.hyperparams``)."""
+    return ts.init(key) if hyperparams is None else ts.init(key, hyperparams)
+
+
+def make_runner(config: Config, env: Pendulum | None = None) -> Runner:
+    """The pure pieces of an on-device run of ``config`` (see the module docstring).
+
+    Raises:
+      ValueError: ``config.env_id`` has no JAX environment.
+    """
+    check_env(config.env_id)
+    env = env or make_pendulum()
+    ts = train_step_for(config, env.obs_dim, env.act_dim)
+    low = jnp.asarray(env.action_low, jnp.float32)
+    high = jnp.asarray(env.action_high, jnp.float32)
+    starts = eval_starts(config.env_id, config.eval_episodes, config.eval_seed)
+
+    def scale(action):  # envs.scale_action, in float32
+        return low + (action + 1.0) * 0.5 * (high - low)
+
+    def reset(env_key):
+        env_key, reset_key = jax.random.split(env_key)
+        state, obs = env.reset(reset_key)
+        return env_key, state, obs
+
+    def init(key: jax.Array, hyperparams: Any = None) -> Carry:
+        train_state = init_train_state(ts, key, hyperparams)
+        env_key, env_state, obs = reset(jax.random.fold_in(key, ENV_KEY_STREAM))
+        train_state, action, _ = ts.first_action(train_state, obs)
+        return Carry(train_state, action, env_state, obs, env_key, jnp.zeros((), jnp.float32))
+
+    def body(carry: Carry, _):
+        env_state, next_obs, reward, terminated, truncated = env.step(carry.env, scale(carry.action))
+        done = terminated | truncated
+        env_key, reset_state, reset_obs = reset(carry.env_key)
+        env_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, env_state)
+        env_key = jnp.where(done, env_key, carry.env_key)  # a key is spent only by a reset
+        policy_obs = jnp.where(done, reset_obs, next_obs)
+        transition = EnvTransition(carry.obs, carry.action, reward, next_obs, terminated, truncated)
+        train_state, action, info = ts.step(carry.train, transition, policy_obs)
+        ep_return = carry.ep_return + reward
+        zero = jnp.zeros_like(ep_return)
+        out = StepOut(done, jnp.where(done, ep_return, zero), info.critic_loss, info.actor_loss,
+                      info.q_mean, train_state.agent.step)
+        carry = Carry(train_state, action, env_state, policy_obs, env_key,
+                      jnp.where(done, zero, ep_return))
+        return carry, out
+
+    def advance(carry: Carry, length: int) -> tuple[Carry, StepOut]:
+        """``length`` (static) environment steps; ``StepOut`` fields are ``[length]``."""
+        return jax.lax.scan(body, carry, None, length=length)
+
+    def evaluate(actor_params) -> EvalOut:
+        """The deterministic evaluation of ``evaluate.evaluate`` on the fixed starts."""
+        states, obs = jax.vmap(env.reset_to)(starts[:, 0], starts[:, 1])
+        episodes = starts.shape[0]
+
+        def step(c, _):
+            states, obs, ret, torque, upright = c
+            env_action = scale(ts.agent.act(actor_params, obs))
+            upright = upright + (jnp.abs(jnp.arctan2(obs[:, 1], obs[:, 0])) < UPRIGHT_RAD)
+            torque = torque + jnp.mean(jnp.abs(env_action), axis=-1)
+            states, obs, reward, _, _ = jax.vmap(env.step)(states, env_action)
+            return (states, obs, ret + reward, torque, upright), None
+
+        zeros = jnp.zeros((episodes,), jnp.float32)
+        (_, _, ret, torque, upright), _ = jax.lax.scan(
+            step, (states, obs, zeros, zeros, zeros), None, length=env.max_episode_steps)
+        n = env.max_episode_steps  # Pendulum never terminates: every episode is this long
+        return EvalOut(ret, torque / n, upright / n)
+
+    return Runner(init, advance, evaluate, ts, env)
+
+
+def chunk_steps(config: Config) -> int:
+    """Steps per segment: ``eval_every``, else ``checkpoint_every``, else ``DEFAULT_CHUNK``."""
+    return config.eval_every or config.checkpoint_every or DEFAULT_CHUNK
+
+
+def segments(config: Config, start: int = 0) -> list[tuple[int, int, bool]]:
+    """The run's segments after env step ``start``: ``(end, length, evaluate)``, ending at
+    each multiple of ``chunk_steps`` and at ``total_steps``; a segment evaluates where
+    ``eval_every`` divides its end, and the last one always (as the host loop)."""
+    every, total = chunk_steps(config), config.total_steps
+    ends = sorted({*range((start // every + 1) * every, total, every), total} - {start})
+    out, begin = [], start
+    for end in ends:
+        on_grid = bool(config.eval_every) and end % config.eval_every == 0
+        out.append((end, end - begin, on_grid or end == total))
+        begin = end
+    return out
+
+
+def train(config: Config, key: jax.Array, hyperparams: Any = None) -> Result:
+    """A whole run of ``config`` as pure JAX: ``jax.jit`` it, ``jax.vmap`` it over keys
+    (``PRNGKey(seed)``) and stacked ``hyperparams``.
+
+    Args:
+      config: the run's config (its ``seed`` is not read: ``key`` is the seed).
+      key: ``jax.random.PRNGKey(seed)``.
+      hyperparams: float hyperparameters as arrays (None: the config's values).
+
+    Returns:
+      A ``Result``.
+    """
+    runner = make_runner(config)
+    carry = runner.init(key, hyperparams)
+    evals, outs = [], []
+    if config.eval_every:
+        evals.append(jax.tree.map(lambda x: x[None], runner.evaluate(carry.train.agent.actor_params)))
+    for (length, do_eval), group in itertools.groupby(segments(config), key=lambda s: s[1:]):
+        count = len(list(group))
+
+        def chunk(c, _, length=length, do_eval=do_eval):
+            c, out = runner.advance(c, length)
+            return c, (out, runner.evaluate(c.train.agent.actor_params) if do_eval else None)
+
+        carry, (out, ev) = jax.lax.scan(chunk, carry, None, length=count)
+        outs.append(jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), out))
+        if do_eval:
+            evals.append(ev)
+    steps = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+    eval_steps = ([0] if config.eval_every else []) + [e for e, _, ev in segments(config) if ev]
+    episode_ends = np.arange(runner.env.max_episode_steps, config.total_steps + 1,
+                             runner.env.max_episode_steps)
+    loss_steps = np.arange(config.log_every, config.total_steps + 1, config.log_every)
+    losses = jnp.stack([steps.critic_loss, steps.actor_loss, steps.q_mean], -1)
+    return Result(
+        eval_steps=jnp.asarray(eval_steps, jnp.int32),
+        eval=jax.tree.map(lambda *xs: jnp.concatenate(xs), *evals),
+        episode_returns=steps.episode_return[episode_ends - 1],
+        loss_steps=jnp.asarray(loss_steps, jnp.int32),
+        losses=losses[loss_steps - 1],
+        state=carry.train,
+    )
+
+
+def runs_sharding(runs: int) -> NamedSharding | None:
+    """``NamedSharding`` of a leading runs axis over a 1-D mesh ``"runs"`` of all devices,
+    where there are several and they divide ``runs`` (None: leave it to one device)."""
+    devices = jax.devices()
+    if len(devices) < 2 or runs % len(devices):
+        return None
+    return NamedSharding(Mesh(np.asarray(devices), ("runs",)), PartitionSpec("runs"))
+
+
+def seed_keys(seeds) -> jax.Array:
+    """``[R, 2]``: ``PRNGKey(seed)`` of each seed, as the host loop makes it."""
+    return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+
+
+def train_many(config: Config, keys: jax.Array, hyperparams: Any = None) -> Result:
+    """``jit(vmap(train))`` over ``keys [R, 2]`` (and stacked ``hyperparams``), with the runs
+    axis sharded over the devices (``runs_sharding``)."""
+    sharding = runs_sharding(keys.shape[0])
+    fn = jax.vmap(lambda k, h: train(config, k, h), in_axes=(0, None if hyperparams is None else 0))
+    if sharding is not None:
+        keys = jax.device_put(keys, sharding)
+        hyperparams = jax.device_put(hyperparams, sharding)
+    return jax.jit(fn, out_shardings=sharding)(keys, hyperparams)
