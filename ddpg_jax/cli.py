@@ -73,6 +73,8 @@ def _parse(cls, argv: list[str], default, prog: str):
 
 
 def _train(argv: list[str]) -> int:
+    if "--on-device" in argv:
+        return _train_on_device([a for a in argv if a != "--on-device"])
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--config", type=Path, default=None)
     pre.add_argument("--resume", type=Path, default=None)
@@ -121,6 +123,64 @@ def _train(argv: list[str]) -> int:
         f"{args.cfg.eval_episodes} episodes; "
         f"{'n/a' if rate is None else format(rate, '.0f')} env steps/s; wrote {result['run_dir']}"
     )
+    return 0
+
+
+def _train_on_device(argv: list[str]) -> int:
+    """``train --on-device``: all combinations of ``--seeds`` and the comma-separated values
+    of the float hyperparameters in one compiled call, one run directory each."""
+    from ddpg_jax.ondevice.batch import HYPER_FIELDS, combinations, parse_seeds, parse_values
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--seeds", default=None)
+    pre.add_argument("--config", type=Path, default=None)
+    pre.add_argument("--resume", type=Path, default=None)
+    pre.add_argument("--total-steps", type=int, default=None)
+    for name in HYPER_FIELDS:
+        pre.add_argument("--" + name.replace("_", "-"), dest=name, default=None)
+    known, rest = pre.parse_known_args(argv)
+    if known.resume:
+        if rest or known.seeds or known.config or any(getattr(known, n) for n in HYPER_FIELDS):
+            raise ValueError("--on-device --resume continues a batch with its own configs; "
+                             "allowed: --total-steps and --no-progress only")
+        from ddpg_jax.ondevice.driver import resume_batch
+
+        configs, names = resume_batch(known.resume, known.total_steps)
+        root, progress, overwrite = known.resume, True, False
+    else:
+        values = {n: parse_values(n, getattr(known, n)) for n in HYPER_FIELDS if getattr(known, n)}
+        firsts = [x for n, v in values.items() for x in ("--" + n.replace("_", "-"), repr(v[0]))]
+        steps = ["--total-steps", str(known.total_steps)] if known.total_steps is not None else []
+        default = Config.from_toml(known.config) if known.config else Config()
+        args = _parse(TrainArgs, rest + firsts + steps, TrainArgs(cfg=default),
+                      "ddpg-jax train --on-device")
+        base = args.cfg
+        seeds = parse_seeds(known.seeds) if known.seeds else [base.seed]
+        configs, names = combinations(base, seeds, values)
+        root = args.run_dir or Path("runs") / f"ondevice-{base.env_id}"
+        progress, overwrite = args.progress, args.overwrite
+    progress = progress and "--no-progress" not in argv
+    from ddpg_jax.loop import TrainingDiverged, TrainingInterrupted
+    from ddpg_jax.ondevice.driver import train_runs
+
+    try:
+        results = train_runs(configs, root, names, overwrite=overwrite, resume=known.resume is not None,
+                             progress=None if progress else False)
+    except TrainingInterrupted as e:
+        print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --on-device "
+              f"--resume {root}", file=sys.stderr)
+        return e.exit_code
+    except TrainingDiverged as e:
+        print(f"ddpg-jax train: error: {e}", file=sys.stderr)
+        return 1
+    import statistics
+
+    median = statistics.median(r["mean_return"] for r in results)
+    rate = results[0]["steps_per_second"]
+    print(f"{len(results)} runs on the device: median final eval {median:.1f} "
+          f"(Gymnasium, {configs[0].eval_episodes} episodes each); "
+          f"{'n/a' if rate is None else format(rate * len(results), '.0f')} env steps/s in all; "
+          f"wrote {root}")
     return 0
 
 
