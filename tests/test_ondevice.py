@@ -1,0 +1,192 @@
+"""The on-device loop: vmap equals a loop, chunked equals one segment, resume is exact, run
+directories evaluate in Gymnasium, both buffers and n-step run, the sharded runs axis, and
+a short learning check (slow).
+
+Numbers: on CPU, ``vmap(train)`` and separate ``train`` calls differ by an ulp where XLA
+batches a matrix-vector product differently (the actor's forward pass, from the third env
+step on); Adam then amplifies those ulps, so the comparison is within 1e-6 over the first
+updates and within 1e-3 (relative) over a whole short run. Everything the host driver
+does (segments, interrupts, resume) is bitwise.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from ddpg_jax.cli import main
+from ddpg_jax.config import Config
+from ddpg_jax.loop import TrainingInterrupted, load_run
+from ddpg_jax.ondevice import make_runner, seed_keys, train, train_many
+from ddpg_jax.ondevice.batch import check_batch, check_memory, combinations, parse_seeds
+from ddpg_jax.ondevice.driver import resume_batch, train_runs
+from ddpg_jax.runlog import read_metrics
+from ddpg_jax.train_step import train_step_for
+
+TINY = Config(total_steps=600, hidden_sizes=(32, 32), buffer_size=2000, batch_size=32,
+              learning_starts=64, eval_every=0, eval_episodes=2, log_every=100,
+              checkpoint_every=200)
+SEEDS = [0, 1]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compilation_cache(tmp_path_factory):
+    """A persistent XLA cache: runs of the same shapes in this file compile once."""
+    old = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    yield
+    jax.config.update("jax_compilation_cache_dir", old)
+
+
+def _leaves_equal(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
+def _batch(config, root, **kw):
+    configs, names = combinations(config, SEEDS, {})
+    return train_runs(configs, root, names, quiet=True, **kw)
+
+
+def test_vmap_equals_a_loop_of_runs():
+    cfg = TINY.replace(total_steps=300, log_every=1, checkpoint_every=0)
+    many = train_many(cfg, seed_keys(SEEDS))
+    swapped = train_many(cfg, seed_keys(SEEDS[::-1]))
+    one = jax.jit(lambda k: train(cfg, k))
+    for i, seed in enumerate(SEEDS):
+        run = jax.tree.map(lambda x, i=i: x[i], many)
+        # A run does not depend on the others in its batch, nor on its place: bitwise.
+        assert _leaves_equal(run, jax.tree.map(lambda x, i=i: x[1 - i], swapped))
+        alone = one(jax.random.PRNGKey(seed))
+        assert int(run.state.env_steps) == 300
+        # The first updates (learning starts at 64) agree within 1e-6 ...
+        np.testing.assert_allclose(run.losses[:70], alone.losses[:70], rtol=1e-6, atol=1e-6)
+        # ... and the whole run's curves within 1e-3 (Adam amplifies the ulps).
+        np.testing.assert_allclose(run.episode_returns, alone.episode_returns, rtol=1e-3)
+        np.testing.assert_allclose(run.eval.returns, alone.eval.returns, rtol=1e-3)
+
+
+def test_network_init_is_the_host_loops():
+    ts = train_step_for(TINY, 3, 1)
+    carry = jax.jit(make_runner(TINY).init)(jax.random.PRNGKey(7))
+    assert _leaves_equal(carry.train.agent, jax.jit(ts.init)(jax.random.PRNGKey(7)).agent)
+
+
+def test_chunked_equals_one_segment_and_resume_is_exact(tmp_path):
+    whole = _batch(TINY.replace(checkpoint_every=0), tmp_path / "one")
+    chunked = _batch(TINY, tmp_path / "chunked")
+    for a, b in zip(whole, chunked, strict=True):
+        assert a["returns"] == b["returns"]
+    for name in ("seed0", "seed1"):
+        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
+            assert (tmp_path / "one" / name / f).read_bytes() == (tmp_path / "chunked" / name / f).read_bytes()
+        assert _leaves_equal(load_run(tmp_path / "one" / name)[2], load_run(tmp_path / "chunked" / name)[2])
+
+    # Ctrl-C after the first segment: checkpoints at step 200, then --resume continues.
+    def interrupt(step):
+        if step == 200:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(TrainingInterrupted) as stopped:
+        _batch(TINY, tmp_path / "stopped", on_segment=interrupt)
+    assert stopped.value.step == 200 and stopped.value.exit_code == 130
+    configs, names = resume_batch(tmp_path / "stopped")
+    train_runs(configs, tmp_path / "stopped", names, resume=True, quiet=True)
+    for name in names:
+        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
+            assert (tmp_path / "stopped" / name / f).read_bytes() == (tmp_path / "chunked" / name / f).read_bytes()
+        assert _leaves_equal(load_run(tmp_path / "stopped" / name)[2], load_run(tmp_path / "chunked" / name)[2])
+
+
+def test_run_dirs_evaluate_in_gymnasium(tmp_path, capsys):
+    root = tmp_path / "runs"
+    args = ["train", "--on-device", "--seeds", "3-4", "--run-dir", str(root), "--no-progress",
+            "--total-steps", "400", "--eval-every", "200", "--hidden-sizes", "32", "32",
+            "--buffer-size", "2000", "--batch-size", "32", "--learning-starts", "64",
+            "--eval-episodes", "2", "--log-every", "100", "--checkpoint-every", "200"]
+    assert main(args) == 0
+    assert "2 runs on the device" in capsys.readouterr().out
+    assert json.loads((root / "ondevice.json").read_text())["runs"] == ["seed3", "seed4"]
+    run = root / "seed4"
+    assert {p.name for p in run.iterdir()} >= {"config.json", "metrics.jsonl", "episodes.csv",
+                                              "eval.json", "checkpoints", "rewards.png", "timing.json"}
+    assert json.loads((run / "config.json").read_text())["seed"] == 4
+    records = read_metrics(run)
+    kinds = [r["kind"] for r in records]
+    assert kinds.count("episode") == 2 and kinds.count("train") == 4 and kinds.count("eval") == 3
+    assert [r["step"] for r in records if r["kind"] == "eval"] == [0, 200, 400]
+    assert (run / "episodes.csv").read_text().count("\n") == 3
+    final = json.loads((run / "eval.json").read_text())
+    # eval.json is Gymnasium's evaluation; the device's, on the same starts, agrees.
+    assert final["mean_return"] == pytest.approx(final["device_mean_return"], rel=1e-3)
+    assert main(["evaluate", str(run), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["returns"] == final["returns"]
+    assert main(["plot", str(root / "seed3"), str(run), "--out", str(tmp_path / "p.png")]) == 0
+
+
+@pytest.mark.parametrize("changes", [{"buffer": "prioritized"}, {"n_step": 3}],
+                         ids=["prioritized", "3-step"])
+def test_buffers_and_n_step(changes):
+    cfg = TINY.replace(total_steps=300, checkpoint_every=0, **changes)
+    out = train_many(cfg, seed_keys(SEEDS))
+    assert np.all(np.isfinite(np.asarray(out.losses)))
+    # Updates start once learning_starts items are ready (n-step items need n - 1 more steps).
+    assert (np.asarray(out.state.agent.step) == 300 - 64 - (cfg.n_step - 1) + 1).all()
+    assert (np.asarray(out.state.health) == 0).all()
+    if cfg.buffer == "prioritized":  # priorities moved away from the initial maximum
+        assert (np.asarray(out.state.buffer.max_priority) > 1).all()
+
+
+def test_sharded_runs_axis_in_subprocess():
+    code = (
+        "import jax, numpy as np\n"
+        "from ddpg_jax.config import Config\n"
+        "from ddpg_jax.ondevice import train, train_many, seed_keys, runs_sharding\n"
+        "cfg = Config(total_steps=200, hidden_sizes=(16, 16), buffer_size=500, batch_size=16,"
+        " learning_starts=32, eval_every=100, eval_episodes=2, log_every=50)\n"
+        "assert len(jax.devices()) == 2 and runs_sharding(4) is not None\n"
+        "out = train_many(cfg, seed_keys([0, 1, 2, 3]))\n"
+        "assert len(out.state.env_steps.sharding.device_set) == 2\n"
+        "ref = jax.jit(jax.vmap(lambda k: train(cfg, k)))(seed_keys([0, 1, 2, 3]))\n"
+        "same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(ref)))\n"
+        "np.testing.assert_allclose(out.eval.returns, ref.eval.returns, rtol=1e-3)\n"
+        "print('bitwise' if same else 'close')\n"
+    )
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() in ("bitwise", "close")
+
+
+def test_clear_errors(capsys):
+    with pytest.raises(ValueError, match="no JAX environment.*allowed: 'Pendulum-v1'"):
+        train(Config(env_id="MountainCarContinuous-v0"), jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="buffer_size=100000 is invalid for 512 on-device runs"):
+        check_memory(Config(hidden_sizes=(32, 32)), 512, 3, 1, available=2**30)
+    check_memory(Config(), 8, 3, 1, available=2**34)
+    with pytest.raises(ValueError, match="batch_size differs between runs"):
+        check_batch([Config(), Config(batch_size=64)])
+    assert parse_seeds("0-3,8") == [0, 1, 2, 3, 8]
+    with pytest.raises(ValueError, match="seeds='3-1' is invalid"):
+        parse_seeds("3-1")
+    configs, names = combinations(Config(), [0, 1], {"actor_lr": [1e-4, 3e-4]})
+    assert names == ["seed0-actor_lr0.0001", "seed1-actor_lr0.0001",
+                     "seed0-actor_lr0.0003", "seed1-actor_lr0.0003"]
+    assert main(["train", "--on-device", "--env-id", "MountainCarContinuous-v0"]) == 2
+    assert "allowed: 'Pendulum-v1'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_two_seeds_learn_in_5000_steps():
+    cfg = Config(total_steps=5000, eval_every=1000, eval_episodes=5)
+    out = train_many(cfg, seed_keys(SEEDS))
+    returns = np.asarray(out.eval.returns).mean(-1)  # [runs, evals]
+    assert (returns[:, -1] > -400).all() and (returns[:, -1] - returns[:, 0] > 600).all(), returns
