@@ -1,0 +1,213 @@
+"""On-device training speed: env steps/s of 1 run, and aggregate of 8 and 32 vmapped runs
+(on one CPU device and with the runs axis sharded over 2 host devices), against the host
+loop measured in the same rounds.
+
+Usage:
+    python experiments/bench/ondevice_speed.py [--rounds 3] [--out FILE.json]
+
+Two worker processes hold the compiled on-device segments: one with the default single
+CPU device, one with ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` (the runs axis
+``NamedSharding(mesh, P("runs"))``). Each round times every variant once, in turn, and the
+host loop (``ddpg_jax.loop.train``, same config, evaluations off, its rate after the first
+compiling step) in a fresh process; the table reports medians over rounds. Compile time
+(ahead-of-time ``lower().compile()`` of the segment) is reported apart. All timed segments
+run after ``learning_starts``, so every step updates.
+
+The default config (Pendulum-v1, batch 128, hidden 256-256, buffer 100 000). The share of
+the machine's batched-matmul rate: XLA's FLOPs of one train step (``ts.step``) times the
+aggregate env steps/s, over the rate of a jitted chain of ``[R, 128, 256] x [R, 256, 256]``
+products with R = 8.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+# (name, runs, steps per timed call, sharded over 2 host devices)
+VARIANTS = [("device_1", 1, 1500, False), ("device_8", 8, 400, False),
+            ("device_8_sharded", 8, 400, True), ("device_32", 32, 120, False),
+            ("device_32_sharded", 32, 120, True)]
+
+_LOOP = """
+import json, sys
+from ddpg_jax.config import Config
+from ddpg_jax.loop import train
+config = Config.from_dict(json.loads(sys.argv[1]))
+print(json.dumps(train(config, sys.argv[2], quiet=True, progress=False)["steps_per_second"]))
+"""
+
+
+def worker(sharded: bool) -> None:
+    """Compiles this process's variants, then answers ``NAME`` lines with a JSON timing."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ddpg_jax.config import Config
+    from ddpg_jax.ondevice import make_runner, runs_sharding, seed_keys
+    from ddpg_jax.train_step import EnvTransition
+
+    config = Config()
+    runner = make_runner(config)
+    ready = {}
+    for name, runs, steps, shard in VARIANTS:
+        if shard != sharded:
+            continue
+        if runs == 1:
+            carry = jax.jit(runner.init)(jax.random.PRNGKey(0))
+            fn = jax.jit(lambda c, n=steps: runner.advance(c, n)[0], donate_argnums=0)
+        else:
+            sharding = runs_sharding(runs) if sharded else None
+            carry = jax.jit(jax.vmap(runner.init, in_axes=(0, None)))(seed_keys(range(runs)), None)
+            if sharding is not None:
+                carry = jax.device_put(carry, sharding)
+            fn = jax.jit(jax.vmap(lambda c, n=steps: runner.advance(c, n)[0]), donate_argnums=0,
+                         out_shardings=sharding)
+        t0 = time.perf_counter()
+        fn = fn.lower(carry).compile()
+        compile_s = time.perf_counter() - t0
+        while int(np.asarray(carry.train.agent.step).min()) == 0:  # past learning_starts
+            carry = fn(carry)
+        jax.block_until_ready(carry)
+        ready[name] = [fn, carry, runs, steps, compile_s]
+    extra = {}
+    if not sharded:
+        ts = runner.ts
+        state = jax.jit(ts.init)(jax.random.PRNGKey(0))
+        x = EnvTransition(jnp.ones(3), jnp.zeros(1), jnp.zeros(()), jnp.ones(3), jnp.zeros(()), jnp.zeros(()))
+        cost = jax.jit(ts.step).lower(state, x, jnp.ones(3)).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, list) else cost
+        extra["step_flops"] = float(cost["flops"])  # with learning on (the cond's taken branch)
+    print(json.dumps({"ready": sorted(ready), **extra}), flush=True)
+    for line in sys.stdin:
+        name = line.strip()
+        if name == "matmul":
+            print(json.dumps({"matmul_gflops": batched_matmul_gflops()}), flush=True)
+            continue
+        fn, carry, runs, steps, compile_s = ready[name]
+        t0 = time.perf_counter()
+        carry = fn(carry)
+        jax.block_until_ready(carry)
+        seconds = time.perf_counter() - t0
+        ready[name][1] = carry
+        print(json.dumps({"sps": runs * steps / seconds, "compile_s": compile_s}), flush=True)
+
+
+def batched_matmul_gflops(runs: int = 8, n: int = 100) -> float:
+    import jax
+    import jax.numpy as jnp
+
+    x = jnp.ones((runs, 128, 256), jnp.float32)
+    w = jnp.full((runs, 256, 256), 1.0 / 256, jnp.float32)
+
+    @jax.jit
+    def chain(x, w):
+        return jax.lax.scan(lambda c, _: (jnp.einsum("rbi,rij->rbj", c, w), None), x, None, length=n)[0]
+
+    chain(x, w).block_until_ready()
+    t0 = time.perf_counter()
+    chain(x, w).block_until_ready()
+    return n * runs * 2 * 128 * 256 * 256 / (time.perf_counter() - t0) / 1e9
+
+
+def start_worker(sharded: bool) -> tuple[subprocess.Popen, dict]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
+    if sharded:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    proc = subprocess.Popen([sys.executable, __file__, "--worker", "sharded" if sharded else "plain"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    return proc, json.loads(proc.stdout.readline())
+
+
+def ask(proc: subprocess.Popen, name: str) -> dict:
+    proc.stdin.write(name + "\n")
+    proc.stdin.flush()
+    return json.loads(proc.stdout.readline())
+
+
+def host_loop_sps(steps: int, workdir: str, name: str) -> float:
+    from ddpg_jax.config import Config
+
+    config = Config(total_steps=steps, eval_every=0, eval_episodes=1, checkpoint_every=0)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run([sys.executable, "-c", _LOOP, json.dumps(config.to_dict()),
+                          str(Path(workdir) / name)], env=env, capture_output=True, text=True,
+                         check=True, cwd=workdir)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--loop-steps", type=int, default=2000)
+    parser.add_argument("--worker", choices=["plain", "sharded"], default=None)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "ondevice_speed.json")
+    args = parser.parse_args()
+    if args.worker:
+        return worker(args.worker == "sharded")
+    import numpy as np
+
+    plain, info = start_worker(False)
+    sharded, _ = start_worker(True)
+    rows: dict[str, list[float]] = {"host_loop": [], "matmul_gflops": []}
+    compile_s: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as workdir:
+        for r in range(args.rounds):
+            rows["host_loop"].append(host_loop_sps(args.loop_steps, workdir, f"loop{r}"))
+            for name, _, _, shard in VARIANTS:
+                got = ask(sharded if shard else plain, name)
+                rows.setdefault(name, []).append(got["sps"])
+                compile_s[name] = got["compile_s"]
+            rows["matmul_gflops"].append(ask(plain, "matmul")["matmul_gflops"])
+            print(f"round {r + 1}/{args.rounds}: " + ", ".join(f"{k} {v[-1]:.0f}" for k, v in rows.items()),
+                  flush=True)
+    for proc in (plain, sharded):
+        proc.stdin.close()
+        proc.wait()
+    med = {k: float(np.median(v)) for k, v in rows.items()}
+    flops = info["step_flops"]
+    best8 = max(med["device_8"], med["device_8_sharded"])
+    summary = {
+        "device_1_over_host_loop": med["device_1"] / med["host_loop"],
+        "step_gflop": flops / 1e9,
+        "runs8_gflops_achieved": flops * best8 / 1e9,
+        "runs8_share_of_batched_matmul_rate": flops * best8 / 1e9 / med["matmul_gflops"],
+        "device_1_us_per_step": 1e6 / med["device_1"],
+        "host_loop_us_per_step": 1e6 / med["host_loop"],
+    }
+    out = {
+        "machine": {"processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+                    "load_average": os.getloadavg()},
+        "config": "defaults (Pendulum-v1, batch 128, hidden 256-256, buffer 100 000)",
+        "rounds": args.rounds, "medians_env_steps_per_second": med, "compile_seconds": compile_s,
+        "summary": summary, "all": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"\n{'variant':<36}{'env steps/s':>12}{'compile s':>11}")
+    print("-" * 59)
+    labels = [("host loop (1 run)", "host_loop"), ("on device, 1 run", "device_1"),
+              ("on device, 8 runs, 1 device", "device_8"), ("on device, 8 runs, 2 host devices", "device_8_sharded"),
+              ("on device, 32 runs, 1 device", "device_32"),
+              ("on device, 32 runs, 2 host devices", "device_32_sharded")]
+    for label, key in labels:
+        c = compile_s.get(key)
+        print(f"{label:<36}{med[key]:>12.0f}{'' if c is None else format(c, '.1f'):>11}")
+    print(f"\n1 run on device / host loop: {summary['device_1_over_host_loop']:.2f}x; "
+          f"8 runs reach {summary['runs8_gflops_achieved']:.0f} GFLOP/s = "
+          f"{summary['runs8_share_of_batched_matmul_rate']:.0%} of the batched-matmul rate "
+          f"({med['matmul_gflops']:.0f} GFLOP/s); load average {out['machine']['load_average']}")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
