@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -175,8 +176,9 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
     else:
         for run_dir in run_dirs:
             prepare_run_dir(run_dir, overwrite)
-        init = jax.vmap(runner.init, in_axes=(0, None if stacked_hyperparams(configs) is None else 0))
-        carry = jax.jit(init)(seed_keys([c.seed for c in configs]), stacked_hyperparams(configs))
+        hyperparams = stacked_hyperparams(configs)
+        init = jax.vmap(runner.init, in_axes=(0, None if hyperparams is None else 0))
+        carry = jax.jit(init)(seed_keys([c.seed for c in configs]), hyperparams)
         start, episodes = 0, [0] * len(configs)
     if sharding is not None:
         carry = jax.device_put(carry, sharding)
@@ -184,8 +186,6 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
         (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     (root / MANIFEST).write_text(json.dumps({"runs": list(names)}, indent=2) + "\n")
     if progress is None:
-        import sys
-
         progress = sys.stderr.isatty() and not quiet
     bar = Progress(base.total_steps, progress, start)
     evaluate_all = jax.jit(jax.vmap(runner.evaluate))
@@ -224,6 +224,8 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
         logs = [stack.enter_context(RunLog(d)) for d in run_dirs]
         signals = stack.enter_context(StopSignals())
         stack.callback(bar.stop)
+        if resume and not quiet:
+            bar.log(f"resuming {len(configs)} runs in {root} from step {start}")
         if not resume and base.eval_every:
             write_eval(logs, 0, evaluate_all(carry.train.agent.actor_params))
         saved_at = start

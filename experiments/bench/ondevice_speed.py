@@ -54,6 +54,7 @@ def worker(sharded: bool) -> None:
 
     from ddpg_jax.config import Config
     from ddpg_jax.ondevice import make_runner, runs_sharding, seed_keys
+    from ddpg_jax.replay import Batch
     from ddpg_jax.train_step import EnvTransition
 
     config = Config()
@@ -87,11 +88,24 @@ def worker(sharded: bool) -> None:
         cost = jax.jit(ts.step).lower(state, x, jnp.ones(3)).compile().cost_analysis()
         cost = cost[0] if isinstance(cost, list) else cost
         extra["step_flops"] = float(cost["flops"])  # with learning on (the cond's taken branch)
+        update = jax.jit(ts.agent.update, donate_argnums=1)
+        rng = np.random.default_rng(0)
+        batch = Batch(*(jnp.asarray(rng.normal(size=s), jnp.float32)
+                        for s in ((128, 3), (128, 1), (128,), (128, 3), (128,))))
+        agent = [jax.jit(ts.init)(jax.random.PRNGKey(1)).agent]
+        agent[0], _ = update(jax.random.PRNGKey(0), agent[0], batch)
     print(json.dumps({"ready": sorted(ready), **extra}), flush=True)
     for line in sys.stdin:
         name = line.strip()
         if name == "matmul":
             print(json.dumps({"matmul_gflops": batched_matmul_gflops()}), flush=True)
+            continue
+        if name == "update":  # the arithmetic alone: updates with async dispatch
+            t0 = time.perf_counter()
+            for _ in range(300):
+                agent[0], _ = update(jax.random.PRNGKey(0), agent[0], batch)
+            jax.block_until_ready(agent[0])
+            print(json.dumps({"update_us": (time.perf_counter() - t0) / 300 * 1e6}), flush=True)
             continue
         fn, carry, runs, steps, compile_s = ready[name]
         t0 = time.perf_counter()
@@ -158,7 +172,7 @@ def main() -> None:
 
     plain, info = start_worker(False)
     sharded, _ = start_worker(True)
-    rows: dict[str, list[float]] = {"host_loop": [], "matmul_gflops": []}
+    rows: dict[str, list[float]] = {"host_loop": [], "matmul_gflops": [], "update_us": []}
     compile_s: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as workdir:
         for r in range(args.rounds):
@@ -168,6 +182,7 @@ def main() -> None:
                 rows.setdefault(name, []).append(got["sps"])
                 compile_s[name] = got["compile_s"]
             rows["matmul_gflops"].append(ask(plain, "matmul")["matmul_gflops"])
+            rows["update_us"].append(ask(plain, "update")["update_us"])
             print(f"round {r + 1}/{args.rounds}: " + ", ".join(f"{k} {v[-1]:.0f}" for k, v in rows.items()),
                   flush=True)
     for proc in (plain, sharded):
@@ -176,7 +191,13 @@ def main() -> None:
     med = {k: float(np.median(v)) for k, v in rows.items()}
     flops = info["step_flops"]
     best8 = max(med["device_8"], med["device_8_sharded"])
+    # Per round: the 8-run rate against the matmul rate measured in the same round.
+    shares = [flops * max(a, b) / 1e9 / m for a, b, m in
+              zip(rows["device_8"], rows["device_8_sharded"], rows["matmul_gflops"], strict=True)]
     summary = {
+        "runs8_share_of_batched_matmul_rate_per_round": shares,
+        "device_1_overhead_us_per_step_beyond_update": 1e6 / med["device_1"] - med["update_us"],
+        "host_loop_overhead_us_per_step_beyond_update": 1e6 / med["host_loop"] - med["update_us"],
         "device_1_over_host_loop": med["device_1"] / med["host_loop"],
         "step_gflop": flops / 1e9,
         "runs8_gflops_achieved": flops * best8 / 1e9,
@@ -205,7 +226,12 @@ def main() -> None:
     print(f"\n1 run on device / host loop: {summary['device_1_over_host_loop']:.2f}x; "
           f"8 runs reach {summary['runs8_gflops_achieved']:.0f} GFLOP/s = "
           f"{summary['runs8_share_of_batched_matmul_rate']:.0%} of the batched-matmul rate "
-          f"({med['matmul_gflops']:.0f} GFLOP/s); load average {out['machine']['load_average']}")
+          f"({med['matmul_gflops']:.0f} GFLOP/s; per round "
+          f"{', '.join(format(x, '.0%') for x in shares)}); per step beyond the update alone "
+          f"({med['update_us']:.0f} µs): host loop "
+          f"{summary['host_loop_overhead_us_per_step_beyond_update']:.0f} µs, on device "
+          f"{summary['device_1_overhead_us_per_step_beyond_update']:.0f} µs; "
+          f"load average {out['machine']['load_average']}")
     print(f"wrote {args.out}")
 
 
