@@ -1,10 +1,14 @@
 """``ddpg-jax``: a thin command line over the library.
 
 Each subcommand parses its arguments, calls one library function and prints. Invalid
-input (a config value, an environment, a run directory, a checkpoint) ends with one
-line on stderr that names what is wrong, and exit status 2; no traceback. A training
-run stopped by SIGINT/SIGTERM writes a checkpoint and exits 130/143; one that diverges
-(a non-finite loss, action or parameter) exits 1.
+input (a flag, a config value, an environment, a run directory, a checkpoint, a run
+directory another ``train`` is writing) ends with one line on stderr that names what is
+wrong, and exit status 2; an operating-system error (permission, read-only file system,
+full disk, not a directory) with one line naming the operation and the path, and exit
+status 1; no traceback. A training run stopped by SIGINT/SIGTERM writes a checkpoint and
+exits 130/143; one that diverges (a non-finite loss, action or parameter), and an
+evaluation of a checkpoint with non-finite parameters, exit 1. Output paths are checked
+before the work starts, and printed JSON is strict (no NaN).
 """
 
 from __future__ import annotations
@@ -15,18 +19,21 @@ import dataclasses
 import io
 import json
 import sys
+import traceback
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
-from ddpg_jax.config import Config
+from ddpg_jax import __version__, compile_cache
+from ddpg_jax.config import MAX_EVAL_EPISODES, UINT32_MAX, Config
 
 COMMANDS = {
     "train": "train DDPG and write a run directory",
     "evaluate": "evaluate a run's checkpoint deterministically (optionally render a video)",
     "plot": "plot the learning curves of one or more runs",
     "parity": "compare the JAX agent with the PyTorch reference, number for number",
+    "info": "print the versions of the packages, the devices JAX sees and the compilation cache",
 }
 
 
@@ -36,16 +43,34 @@ class TrainArgs:
     checkpoints/, eval.json, rewards.png, timing.json)."""
 
     cfg: Annotated[Config, tyro.conf.OmitArgPrefixes, tyro.conf.arg(name="")]
-    config: Path | None = None
-    """TOML file of config fields (field = value); flags given on the command line override it."""
-    run_dir: Path | None = None
-    """Where to write the run (default: runs/ENV_ID-seedSEED)."""
+    config: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
+    """TOML file of config fields (field = value), or a run's config.json; flags given on the command line override it."""
+    run_dir: Annotated[
+        Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: runs/ENV_ID-seedSEED)")
+    ] = None
+    """Where to write the run."""
     overwrite: bool = False
     """Replace an earlier run's files in --run-dir."""
-    resume: Path | None = None
+    resume: Annotated[Path | None, tyro.conf.arg(metavar="DIR")] = None
     """Continue the run in this directory from its newest checkpoint, with its config; only --total-steps, --checkpoint-every and --keep-checkpoints may change."""
     progress: bool = True
     """Show a progress bar when stderr is a terminal."""
+    track: Literal["tensorboard"] | None = None
+    """Also write the records of metrics.jsonl as TensorBoard event files, to RUN_DIR/tensorboard (view: tensorboard --logdir runs)."""
+    print_config: bool = False
+    """Print the effective config (the file and every flag applied) as TOML, and exit without training."""
+    compile_cache: Annotated[
+        str | None,
+        tyro.conf.arg(metavar="DIR|off", help_behavior_hint="(default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)"),
+    ] = None
+    """JAX's persistent compilation cache, so a second run of the same shapes skips compiling; off turns it off."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one ValueError line (no usage block)."""
+
+    def error(self, message: str):
+        raise ValueError(f"{message} (see {self.prog} --help)")
 
 
 def _one_line(box: str) -> str:
@@ -82,11 +107,11 @@ def _train(argv: list[str]) -> int:
     if known.resume and known.config:
         raise ValueError("--resume continues a run with its own config; allowed: no --config")
     if known.resume:
-        from ddpg_jax.loop import resume_config
+        from ddpg_jax.resume import resume_config
 
         base = resume_config(known.resume)
     else:
-        base = Config.from_toml(known.config) if known.config else Config()
+        base = Config.from_file(known.config) if known.config else Config()
     args = _parse(
         TrainArgs, argv, TrainArgs(cfg=base, config=known.config, resume=known.resume),
         "ddpg-jax train",
@@ -99,21 +124,30 @@ def _train(argv: list[str]) -> int:
                 "allowed: --resume DIR alone (it continues in place)"
             )
         run_dir = args.resume
+    if args.print_config:
+        print(args.cfg.to_toml(), end="")
+        return 0
+    compile_cache.enable(args.compile_cache)
     from ddpg_jax.loop import (  # after parsing: jax is slow to import
         TrainingDiverged,
         TrainingInterrupted,
         train,
     )
+    from ddpg_jax.rundir import default_run_dir
 
     try:
         result = train(
             args.cfg, run_dir, overwrite=args.overwrite, resume=args.resume is not None,
-            progress=None if args.progress else False,
+            progress=None if args.progress else False, track=args.track,
         )
     except TrainingInterrupted as e:
         print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --resume "
               f"{e.run_dir}", file=sys.stderr)
         return e.exit_code
+    except (KeyboardInterrupt, SystemExit) as e:  # a second signal: stopped at once
+        print(f"ddpg-jax train: {_stopped_at_once(run_dir or default_run_dir(args.cfg))}",
+              file=sys.stderr)
+        return 130 if isinstance(e, KeyboardInterrupt) else e.code
     except TrainingDiverged as e:
         print(f"ddpg-jax train: error: {e}", file=sys.stderr)
         return 1
@@ -151,7 +185,7 @@ def _train_on_device(argv: list[str]) -> int:
         values = {n: parse_values(n, getattr(known, n)) for n in HYPER_FIELDS if getattr(known, n)}
         firsts = [x for n, v in values.items() for x in ("--" + n.replace("_", "-"), repr(v[0]))]
         steps = ["--total-steps", str(known.total_steps)] if known.total_steps is not None else []
-        default = Config.from_toml(known.config) if known.config else Config()
+        default = Config.from_file(known.config) if known.config else Config()
         args = _parse(TrainArgs, rest + firsts + steps, TrainArgs(cfg=default),
                       "ddpg-jax train --on-device")
         base = args.cfg
@@ -159,6 +193,7 @@ def _train_on_device(argv: list[str]) -> int:
         configs, names = combinations(base, seeds, values)
         root = args.run_dir or Path("runs") / f"ondevice-{base.env_id}"
         progress, overwrite = args.progress, args.overwrite
+        compile_cache.enable(args.compile_cache)
     progress = progress and "--no-progress" not in argv
     from ddpg_jax.loop import TrainingDiverged, TrainingInterrupted
     from ddpg_jax.ondevice.driver import train_runs
@@ -184,24 +219,47 @@ def _train_on_device(argv: list[str]) -> int:
     return 0
 
 
+def _stopped_at_once(run_dir: Path) -> str:
+    """The line for a run stopped by a second signal: where it can be resumed from."""
+    from ddpg_jax.checkpoint import list_checkpoints
+    from ddpg_jax.rundir import CHECKPOINT_DIR
+
+    found = list_checkpoints(Path(run_dir) / CHECKPOINT_DIR)
+    if not found:
+        return "interrupted at once (a second signal); no checkpoint was written"
+    return (f"interrupted at once (a second signal); the newest checkpoint is {found[-1][1].name} "
+            f"(step {found[-1][0]}); continue with: ddpg-jax train --resume {run_dir}")
+
+
 def _evaluate(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"])
+    parser = _Parser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"])
     parser.add_argument("run_dir", type=Path, help="a run directory written by `ddpg-jax train`")
     parser.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
     parser.add_argument("--eval-seed", type=int, default=None, help="episode i starts from reset(seed=S+i) (default: the run's eval_seed)")
     parser.add_argument("--video", type=Path, default=None, help="also render one episode to this .gif or .mp4")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
+    parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
     args = parser.parse_args(argv)
-    if args.episodes is not None and args.episodes < 1:
-        raise ValueError(f"episodes={args.episodes!r} is invalid; allowed: an integer >= 1")
+    _check_range("episodes", args.episodes, 1, MAX_EVAL_EPISODES)
+    _check_range("eval_seed", args.eval_seed, 0, UINT32_MAX)
+    if args.video:
+        _check_video(args.video)
 
     import jax
 
-    from ddpg_jax.evaluate import evaluate, render_video
-    from ddpg_jax.loop import load_run
+    from ddpg_jax.checkpoint import checkpoint_path
+    from ddpg_jax.console import Progress
+    from ddpg_jax.envs import make_env
+    from ddpg_jax.evaluation import evaluate, render_video
+    from ddpg_jax.resources import check_eval_resources
+    from ddpg_jax.resume import load_run
+    from ddpg_jax.rundir import CHECKPOINT_DIR
 
+    compile_cache.enable(args.compile_cache)
     config, ts, state = load_run(args.run_dir, args.checkpoint)
+    step = int(state.env_steps)
+    checkpoint = args.checkpoint or checkpoint_path(args.run_dir / CHECKPOINT_DIR, step)
     act = jax.jit(ts.agent.act)
 
     def policy(obs):
@@ -209,37 +267,66 @@ def _evaluate(argv: list[str]) -> int:
 
     episodes = args.episodes or config.eval_episodes
     seed = config.eval_seed if args.eval_seed is None else args.eval_seed
-    result = evaluate(policy, config.env_id, episodes, seed)
+    env, spec = make_env(config.env_id)
+    env.close()
+    check_eval_resources(episodes, spec)
+    limit = env.spec.max_episode_steps if env.spec else None
+    bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
+                   fields=())
+    try:
+        metrics = evaluate(policy, config.env_id, episodes, seed, progress=bar.update)
+    finally:
+        bar.stop()
+    result = {"checkpoint": str(checkpoint), "step": step, **metrics}
     if args.video:
         result["video"] = str(render_video(policy, config.env_id, args.video, seed=seed))
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(result, indent=2, allow_nan=False))
     else:
-        print(f"{config.env_id}, {episodes} episodes from seed {seed}")
-        for key in ("mean_return", "std_return", "upright_share", "mean_abs_torque", "mean_steps"):
-            if key in result:
-                print(f"  {key:<16} {result[key]:10.3f}")
+        print(f"{config.env_id}: checkpoint {checkpoint} (step {step}), {episodes} episodes "
+              f"from seed {seed}")
+        for key, value in result.items():
+            if isinstance(value, float):
+                print(f"  {key:<24} {value:10.3f}")
         if args.video:
-            print(f"  video            {result['video']}")
+            print(f"  {'video':<24} {result['video']}")
     return 0
 
 
+def _check_range(name: str, value: int | None, low: int, high: int) -> None:
+    if value is not None and not low <= value <= high:
+        raise ValueError(f"{name}={value!r} is invalid; allowed: an integer in [{low}, {high}]")
+
+
+def _check_video(path: Path) -> None:
+    """The video's suffix and that its file can be written, before the evaluation runs."""
+    from ddpg_jax.atomic import check_writable
+
+    if path.suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"video={str(path)!r} has suffix {path.suffix!r}; allowed: '.gif' or '.mp4'")
+    check_writable(path)
+
+
 def _plot(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="ddpg-jax plot", description=COMMANDS["plot"])
+    parser = _Parser(prog="ddpg-jax plot", description=COMMANDS["plot"])
     parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
-    parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
-    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes")
+    parser.add_argument("--out", type=Path, default=None, help="the PNG to write (default: RUN_DIR/rewards.png for one run, "
+                        "plot.png beside the first run for several, e.g. runs/plot.png)")
+    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes (default: 10)")
     args = parser.parse_args(argv)
     if args.window < 1:
         raise ValueError(f"window={args.window!r} is invalid; allowed: an integer >= 1")
-    from ddpg_jax.plotting import plot_runs
+    from ddpg_jax.atomic import check_writable
+    from ddpg_jax.plotting import default_plot_path, plot_path, plot_runs
 
-    print(f"wrote {plot_runs(args.run_dirs, args.out, window=args.window)}")
+    out = args.out or default_plot_path(args.run_dirs)
+    check_writable(plot_path(out))  # before reading the runs
+    print(f"wrote {plot_runs(args.run_dirs, out, window=args.window)}")
     return 0
 
 
 def _parity(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ddpg-jax parity", description=COMMANDS["parity"] + " (needs torch). Exit status 1 "
         "when a tolerance is broken.")
     parser.add_argument("--steps", type=int, default=100, help="updates to run; the table shows the differences after 0, 1 and N (default 100)")
@@ -256,18 +343,60 @@ def _parity(argv: list[str]) -> int:
         raise ValueError(f"run={args.run!r} is invalid; allowed: an integer >= 0")
     from ddpg_jax.parity import format_report, run_parity
 
-    config = Config.from_toml(args.config) if args.config else Config()
+    config = Config.from_file(args.config) if args.config else Config()
     overrides = {"buffer": args.buffer, "n_step": args.n_step}
     config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
     report = run_parity(config, steps=args.steps, dtype=args.dtype, run_steps=args.run)
-    print(json.dumps(report.to_dict(), indent=2) if args.json else format_report(report))
+    print(json.dumps(report.to_dict(), indent=2, allow_nan=False) if args.json
+          else format_report(report))
     return 0 if report.ok else 1
 
 
+def _info(argv: list[str]) -> int:
+    argparse.ArgumentParser(prog="ddpg-jax info", description=COMMANDS["info"]).parse_args(argv)
+    from ddpg_jax.info import collect
+
+    found = collect()
+    for name, version in found["versions"].items():
+        print(f"{name:<13} {version or 'not installed'}")
+    print(f"{'backend':<13} {found['backend']}")
+    print(f"{'devices':<13} {', '.join(found['devices'])}")
+    cache = found["compilation_cache"]
+    print(f"{'compile cache':<13} {cache or f'off ({compile_cache.ENV_VAR}=off)'}")
+    return 0
+
+
 def _usage() -> str:
-    lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)", "", "commands:"]
+    lines = ["usage: ddpg-jax COMMAND [ARGS]  (ddpg-jax COMMAND --help for each)",
+             "       ddpg-jax --version", "", "commands:"]
     lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines)
+
+
+# The innermost library call an OSError came from -> the operation, for its one line.
+_OPERATIONS = {"mkdir": "create the directory", "open": "open", "read_text": "read",
+               "read_bytes": "read", "write_text": "write", "write_bytes": "write",
+               "unlink": "remove", "rmtree": "remove", "replace": "rename", "rename": "rename",
+               "iterdir": "list", "stat": "read", "lock_run_dir": "lock", "write": "write",
+               "flush": "write", "sync": "write", "truncate": "truncate"}
+
+
+def _os_error(e: OSError) -> str:
+    """One line for an OSError: the operation, the path and the system's reason."""
+    notes = [n for n in getattr(e, "__notes__", ()) if n.startswith("operation: ")]
+    if notes:  # set by ddpg_jax.atomic
+        operation = notes[-1].removeprefix("operation: ")
+    else:
+        names = [f.name for f in traceback.extract_tb(e.__traceback__)]
+        operation = next((_OPERATIONS[n] for n in reversed(names) if n in _OPERATIONS), "use")
+    where = f" {e.filename!r}" if e.filename is not None else ""
+    if getattr(e, "filename2", None) is not None:
+        where += f" to {e.filename2!r}"
+    return f"cannot {operation}{where}: {e.strerror or e}"
+
+
+def _first_line(e: Exception) -> str:
+    return str(e).splitlines()[0] if str(e) else type(e).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -275,16 +404,23 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        print(f"ddpg-jax {__version__}")
+        return 0
     command, rest = argv[0], argv[1:]
-    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity}
+    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity,
+                "info": _info}
     if command not in handlers:
         print(f"ddpg-jax: unknown command {command!r}; allowed: {', '.join(handlers)}", file=sys.stderr)
         return 2
     try:
         return handlers[command](rest)
     except ValueError as e:  # config, environment, run-dir and checkpoint errors
-        print(f"ddpg-jax {command}: error: {e}", file=sys.stderr)
-        return 2
+        print(f"ddpg-jax {command}: error: {_first_line(e)}", file=sys.stderr)
+        return getattr(e, "exit_code", 2)
+    except OSError as e:  # permission, read-only file system, full disk, not a directory
+        print(f"ddpg-jax {command}: error: {_os_error(e)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"ddpg-jax {command}: interrupted", file=sys.stderr)
         return 130

@@ -19,7 +19,8 @@ import ddpg_jax
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
 from ddpg_jax.envs import make_env
-from ddpg_jax.loop import TrainingDiverged, check_resources, train
+from ddpg_jax.loop import TrainingDiverged, train
+from ddpg_jax.resources import check_resources
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 NAMES = [f.name for f in dataclasses.fields(Config)]
@@ -231,6 +232,7 @@ edge = st.fixed_dictionaries({
 @pytest.mark.filterwarnings("ignore:No artists with labels")  # a plot of zero episodes
 @settings(max_examples=2, suppress_health_check=list(HealthCheck))
 @given(edge)
+@pytest.mark.slow
 def test_valid_edge_configs_train(tmp_path_factory, values):
     config = _classify({**values, "eval_episodes": 1})
     assume(isinstance(config, Config))
@@ -240,7 +242,7 @@ def test_valid_edge_configs_train(tmp_path_factory, values):
     except TrainingDiverged as e:
         assert "\n" not in str(e) and str(e).startswith("step ")
         return
-    assert result["mean_steps"] == 200
+    assert result["mean_length"] == 200
 
 
 def test_cli_flags_fail_with_one_line(capsys, tmp_path):

@@ -72,7 +72,7 @@ def adder(kind: str, n: int):
 
 @functools.cache
 def assembler(n: int):
-    return jax.jit(functools.partial(nstep.assemble, n_step=n, gamma=GAMMA))
+    return jax.jit(functools.partial(nstep.assemble, n_step=n, powers=nstep.discount_powers(GAMMA, n)))
 
 
 def example() -> Transition:
@@ -115,6 +115,7 @@ def test_windows_match_brute_force(n, count, seed):
 
 @pytest.mark.parametrize("kind", ["uniform", "prioritized"])
 @pytest.mark.parametrize("n", [1, 3, 5])
+@pytest.mark.slow
 def test_samples_are_ready_items_with_brute_force_targets(kind, n):
     count = 50
     data = stream(11, count)

@@ -22,10 +22,12 @@ import pytest
 
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
-from ddpg_jax.loop import TrainingInterrupted, load_run
+from ddpg_jax.hyperparams import stack_hyperparams
+from ddpg_jax.loop import TrainingInterrupted
 from ddpg_jax.ondevice import make_runner, seed_keys, train, train_many
 from ddpg_jax.ondevice.batch import check_batch, check_memory, combinations, parse_seeds
 from ddpg_jax.ondevice.driver import resume_batch, train_runs
+from ddpg_jax.resume import load_run
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.train_step import train_step_for
 
@@ -70,6 +72,23 @@ def test_vmap_equals_a_loop_of_runs():
         # ... and the whole run's curves within 1e-3 (Adam amplifies the ulps).
         np.testing.assert_allclose(run.episode_returns, alone.episode_returns, rtol=1e-3)
         np.testing.assert_allclose(run.eval.returns, alone.eval.returns, rtol=1e-3)
+
+
+def test_vmapped_learning_rates_equal_the_config_values():
+    cfg = TINY.replace(total_steps=300, log_every=1, checkpoint_every=0)
+    configs = [cfg.replace(actor_lr=lr, critic_lr=10 * lr) for lr in (1e-4, 3e-4)]
+    keys = seed_keys([0, 0])
+    many = train_many(cfg, keys, stack_hyperparams(configs))
+    assert not np.array_equal(many.losses[0], many.losses[1])
+    # The second value given as an array is the run with that value in its config (in a
+    # batch, and alone), within the seeds' tolerances: with the value a compile-time
+    # constant, XLA folds it into the arithmetic in another order.
+    as_config = train_many(configs[1], keys)
+    alone = jax.jit(lambda k: train(configs[1], k))(jax.random.PRNGKey(0))
+    for run in (jax.tree.map(lambda x: x[1], as_config), alone):
+        np.testing.assert_allclose(many.losses[1, :70], run.losses[:70], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(many.eval.returns[1], run.eval.returns, rtol=1e-3)
+        np.testing.assert_allclose(many.episode_returns[1], run.episode_returns, rtol=1e-3)
 
 
 def test_network_init_is_the_host_loops():
@@ -178,6 +197,7 @@ def test_clear_errors(capsys):
     with pytest.raises(ValueError, match="seeds='3-1' is invalid"):
         parse_seeds("3-1")
     configs, names = combinations(Config(), [0, 1], {"actor_lr": [1e-4, 3e-4]})
+    assert [c.actor_lr for c in configs] == [1e-4, 1e-4, 3e-4, 3e-4]
     assert names == ["seed0-actor_lr0.0001", "seed1-actor_lr0.0001",
                      "seed0-actor_lr0.0003", "seed1-actor_lr0.0003"]
     assert main(["train", "--on-device", "--env-id", "MountainCarContinuous-v0"]) == 2

@@ -25,8 +25,9 @@ import ddpg_jax
 from ddpg_jax.checkpoint import CheckpointError, list_checkpoints, load_checkpoint, read_header
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
-from ddpg_jax.evaluate import evaluate
-from ddpg_jax.loop import load_run, train
+from ddpg_jax.evaluation import evaluate
+from ddpg_jax.loop import train
+from ddpg_jax.resume import load_run
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 TOTAL = 1200
@@ -133,7 +134,9 @@ def run_copy(reference, tmp_path) -> Path:
 
 
 def _files(run_dir: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted(run_dir.rglob("*")) if p.is_file()}
+    """Every file of a run but its lock file (which records the last writer's pid)."""
+    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted(run_dir.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
 
 
 def _error_line(capsys) -> str:
@@ -154,6 +157,7 @@ def _whole(ckpt_dir: Path) -> None:
         _arrays(path)
 
 
+@pytest.mark.slow
 def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, tmp_path):
     """A clean stop at 700 steps (mid-episode), resumed towards 1 200; SIGINT at a random
     step: exit 130 with a checkpoint of that step; resumed, a double SIGINT exits at once,
@@ -190,6 +194,8 @@ def test_stop_sigint_double_sigint_then_resume_is_bitwise_identical(reference, t
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
+    # Still resumable, and the last line says how.
+    assert err.strip().splitlines()[-1].endswith(f"continue with: ddpg-jax train --resume {run_dir}"), err
     _whole(ckpt_dir)
 
     proc = _cli("train", "--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress")
@@ -221,6 +227,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_path):
     """Killed (SIGKILL) while writing a checkpoint: the half-written file is no checkpoint
     and the previous one is whole. Resumed, then SIGTERM at a random step (exit 143);
@@ -264,6 +271,7 @@ def test_kill_in_a_checkpoint_write_then_sigterm_then_sigkill(reference, tmp_pat
     assert_same_run(reference, run_dir)
 
 
+@pytest.mark.slow
 def test_non_finite_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     proc = _run("-m", "ddpg_jax.cli", "train", "--run-dir", str(run_dir), "--total-steps", "900",
@@ -366,7 +374,7 @@ def test_checkpoint_holds_the_whole_run(reference):
     assert set(extra["metrics"]) == {"metrics.jsonl", "episodes.csv"}
     names = set(_arrays(path))
     for part in ("agent.actor_params", "agent.critic_target", "agent.actor_opt", "buffer.data",
-                 "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']"):
+                 "buffer.insert_pos", ".noise", ".key", ".env_steps", ".health", "['action']", "['obs']"):
         assert any(part in n for n in names), part
     config, ts, state = load_run(reference, path)
     assert int(state.env_steps) == 900
@@ -374,6 +382,7 @@ def test_checkpoint_holds_the_whole_run(reference):
         load_checkpoint(path, {"x": np.zeros(1)})
 
 
+@pytest.mark.slow
 def test_prioritized_nstep_stop_and_resume_is_bitwise_identical(tmp_path):
     """The sum tree, the β schedule and the n-step windows resume exactly too."""
     config = CONFIG.replace(buffer="prioritized", n_step=3)

@@ -7,11 +7,11 @@ import itertools
 from typing import Any
 
 from ddpg_jax.config import Config
+from ddpg_jax.hyperparams import FLOAT_FIELDS, stack_hyperparams
 
-# The float hyperparameters a batch may vary (carried as arrays in the train state); every
-# other field is structural or a run setting and must be the same for all runs.
-HYPER_FIELDS = ("actor_lr", "critic_lr", "tau", "gamma", "noise_scale", "ou_theta",
-                "per_alpha", "per_beta0")
+# The fields a batch may vary: the float hyperparameters, carried as arrays in the train
+# state. Every other field (sizes, buffer, schedule) is the same for all runs of a call.
+HYPER_FIELDS = FLOAT_FIELDS
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -81,13 +81,6 @@ def stacked_hyperparams(configs: list[Config]) -> Any:
     varying = [n for n in HYPER_FIELDS if any(getattr(c, n) != getattr(first, n) for c in configs)]
     if not varying:
         return None
-    try:
-        from ddpg_jax.hyperparams import stack_hyperparams
-    except ImportError:
-        raise ValueError(
-            f"{varying[0]} takes several values, but this version carries no float "
-            "hyperparameters as arrays (ddpg_jax.hyperparams); allowed: one value per field"
-        ) from None
     return stack_hyperparams(configs)
 
 

@@ -5,13 +5,13 @@ bar, Ctrl-C at a segment boundary, run directories like the host loop's, and res
 together and writes ``root/NAME/`` for each: ``config.json``, ``metrics.jsonl`` and
 ``episodes.csv`` (episode, train and eval records, as the host loop writes them; the
 evaluations are the device's, on the same fixed starts), ``checkpoints/step-N.npz``
-(loadable by ``loop.load_run``, so ``ddpg-jax evaluate`` runs them in Gymnasium),
+(loadable by ``resume.load_run``, so ``ddpg-jax evaluate`` runs them in Gymnasium),
 ``eval.json`` (the final policy evaluated in real Gymnasium on the host), ``rewards.png``
 and ``timing.json``; and ``root/ondevice.json``, the batch's run names in order.
 
-A checkpoint holds the run's ``TrainState`` and next action as arrays (the host loop's
-layout) and, in its JSON header, the rest of the carry (the pendulum's state, the
-observation, the environment key, the episode's return so far) as exact values, so
+A checkpoint holds the run's ``TrainState``, next action and its observation as arrays
+(the host loop's layout) and, in its JSON header, the rest of the carry (the pendulum's
+state, the environment key, the episode's return so far) as exact values, so
 ``resume`` continues bit for bit.
 """
 
@@ -39,24 +39,16 @@ from ddpg_jax.checkpoint import (
     save_checkpoint,
 )
 from ddpg_jax.config import Config
-from ddpg_jax.envs import PendulumState
-from ddpg_jax.evaluate import convergence_step, evaluate
-
-# The host loop's run-directory, progress and signal helpers (being split out of loop.py
-# into rundir.py and console.py): imported here only.
-from ddpg_jax.loop import (
-    CHECKPOINT_DIR,
-    LOSS_FIELDS,
-    TrainingDiverged,
-    TrainingInterrupted,
-    _available_memory,
-    prepare_run_dir,
-)
-from ddpg_jax.loop import _Progress as Progress
-from ddpg_jax.loop import _StopSignals as StopSignals
+from ddpg_jax.console import Progress, StopSignals
+from ddpg_jax.envs import EnvSpec, PendulumState
+from ddpg_jax.evaluation import convergence_step, evaluate
+from ddpg_jax.loop import LOSS_FIELDS, TrainingDiverged, TrainingInterrupted
 from ddpg_jax.ondevice.batch import check_batch, check_memory, stacked_hyperparams
 from ddpg_jax.ondevice.scan import Carry, make_runner, runs_sharding, seed_keys, segments
 from ddpg_jax.plotting import plot_runs
+from ddpg_jax.resources import available_memory
+from ddpg_jax.resume import template
+from ddpg_jax.rundir import CHECKPOINT_DIR, prepare_run_dir
 from ddpg_jax.runlog import RunLog, read_metrics, rewind
 from ddpg_jax.train_step import HEALTH_FIELDS
 
@@ -74,14 +66,14 @@ def _eval_record(ev, i: int) -> dict[str, float]:
 def _carry_extra(host: Carry, i: int) -> dict[str, Any]:
     """Run ``i``'s carry beyond the checkpoint's arrays, as exact JSON values."""
     return {"theta": float(host.env.theta[i]), "thetadot": float(host.env.thetadot[i]),
-            "t": int(host.env.t[i]), "obs": [float(x) for x in host.obs[i]],
-            "env_key": [int(x) for x in host.env_key[i]], "ep_return": float(host.ep_return[i])}
+            "t": int(host.env.t[i]), "env_key": [int(x) for x in host.env_key[i]], "ep_return": float(host.ep_return[i])}
 
 
 def _template(runner) -> dict[str, Any]:
-    """The checkpointed pytree, as ``loop._template``: the state and the next action."""
-    return {"state": jax.eval_shape(runner.ts.init, jax.random.PRNGKey(0)),
-            "action": jax.ShapeDtypeStruct((runner.env.act_dim,), jnp.float32)}
+    """The checkpointed pytree, the host loop's (``resume.template``): the state, the next
+    action and the observation it is for."""
+    env = runner.env
+    return template(runner.ts, EnvSpec(env.obs_dim, env.act_dim, env.action_low, env.action_high))
 
 
 def resume_batch(root: str | Path, total_steps: int | None = None) -> tuple[list[Config], list[str]]:
@@ -136,7 +128,7 @@ def _load(runner, run_dirs: list[Path], configs: list[Config]) -> tuple[Carry, i
         train=jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *[t["state"] for t in trees]),
         action=jnp.asarray(np.stack([t["action"] for t in trees])),
         env=PendulumState(col("theta", np.float32), col("thetadot", np.float32), col("t", np.int32)),
-        obs=col("obs", np.float32), env_key=col("env_key", np.uint32),
+        obs=jnp.asarray(np.stack([t["obs"] for t in trees])), env_key=col("env_key", np.uint32),
         ep_return=col("ep_return", np.float32))
     return carry, step, extras
 
@@ -166,7 +158,7 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
     """
     base = check_batch(configs)
     runner = make_runner(base)  # checks env_id
-    check_memory(base, len(configs), runner.env.obs_dim, runner.env.act_dim, _available_memory())
+    check_memory(base, len(configs), runner.env.obs_dim, runner.env.act_dim, available_memory())
     root = Path(root)
     run_dirs = [root / name for name in names]
     sharding = runs_sharding(len(configs))
@@ -214,7 +206,8 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
     def save(logs, host, step):
         for i, (log, run_dir, config) in enumerate(zip(logs, run_dirs, configs, strict=True)):
             log.sync()
-            tree = {"state": jax.tree.map(lambda x, i=i: x[i], host.train), "action": host.action[i]}
+            tree = {"state": jax.tree.map(lambda x, i=i: x[i], host.train), "action": host.action[i],
+                    "obs": host.obs[i]}
             extra = {"env_steps": step, "episodes": episodes[i], "ondevice": _carry_extra(host, i),
                      "metrics": log.position()}
             save_checkpoint(checkpoint_path(run_dir / CHECKPOINT_DIR, step), tree, config.to_dict(), extra)

@@ -32,7 +32,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ddpg_jax.config import Config
 from ddpg_jax.envs import Pendulum, PendulumState, make_pendulum
-from ddpg_jax.evaluate import UPRIGHT_RAD
+from ddpg_jax.evaluation import UPRIGHT_RAD
 from ddpg_jax.train_step import EnvTransition, TrainState, TrainStep, train_step_for
 
 ENV_KEY_STREAM = 1  # the environment's key is fold_in(PRNGKey(seed), ENV_KEY_STREAM)
@@ -65,7 +65,7 @@ class StepOut(NamedTuple):
 
 class EvalOut(NamedTuple):
     """Per evaluation episode ``[eval_episodes]``: return, mean |torque| and upright share
-    (|θ| < 10° in the state each action is taken in), as ``evaluate.evaluate`` counts them."""
+    (|θ| < 10° in the state each action is taken in), as ``evaluation.evaluate`` counts them."""
 
     returns: jax.Array
     abs_torque: jax.Array
@@ -109,7 +109,7 @@ def check_env(env_id: str) -> None:
 
 def eval_starts(env_id: str, episodes: int, eval_seed: int) -> np.ndarray:
     """``[episodes, 2]`` (θ, θ̇) of Gymnasium's ``reset(seed=eval_seed + i)``: the fixed
-    starts of ``evaluate.evaluate``, read once on the host."""
+    starts of ``evaluation.evaluate``, read once on the host."""
     import gymnasium as gym
 
     env = gym.make(env_id)
@@ -176,7 +176,7 @@ def make_runner(config: Config, env: Pendulum | None = None) -> Runner:
         return jax.lax.scan(body, carry, None, length=length)
 
     def evaluate(actor_params) -> EvalOut:
-        """The deterministic evaluation of ``evaluate.evaluate`` on the fixed starts."""
+        """The deterministic evaluation of ``evaluation.evaluate`` on the fixed starts."""
         states, obs = jax.vmap(env.reset_to)(starts[:, 0], starts[:, 1])
         episodes = starts.shape[0]
 
