@@ -173,6 +173,12 @@ def _train_on_device(argv: list[str]) -> int:
     for name in HYPER_FIELDS:
         pre.add_argument("--" + name.replace("_", "-"), dest=name, default=None)
     known, rest = pre.parse_known_args(argv)
+    if "-h" in rest or "--help" in rest:
+        print("on-device flags: --seeds 0-7 (ranges and lists: 0-3,8); a comma-separated list "
+              f"for any of --{', --'.join(n.replace('_', '-') for n in HYPER_FIELDS)} (every "
+              "combination, each with every seed, in one call); --resume ROOT [--total-steps N] "
+              "continues a batch; --run-dir ROOT (default runs/ondevice-ENV_ID). Only "
+              "Pendulum-v1. Config flags:\n")
     if known.resume:
         if rest or known.seeds or known.config or any(getattr(known, n) for n in HYPER_FIELDS):
             raise ValueError("--on-device --resume continues a batch with its own configs; "
