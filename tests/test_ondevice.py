@@ -107,7 +107,8 @@ def test_chunked_equals_one_segment_and_resume_is_exact(tmp_path):
             assert (tmp_path / "one" / name / f).read_bytes() == (tmp_path / "chunked" / name / f).read_bytes()
         assert _leaves_equal(load_run(tmp_path / "one" / name)[2], load_run(tmp_path / "chunked" / name)[2])
 
-    # Ctrl-C after the first segment: checkpoints at step 200, then --resume continues.
+    # Ctrl-C at the end of the first segment: checkpoints at step 200, then the resume
+    # continues to the same files and state as the run that never stopped.
     def interrupt(step):
         if step == 200:
             os.kill(os.getpid(), signal.SIGINT)

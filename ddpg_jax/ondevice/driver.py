@@ -232,6 +232,8 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
             timing["steps"] += length
             _check_health(host, names, end)
             _write_steps(logs, out, end - length, base.log_every, episodes)
+            if on_segment is not None:
+                on_segment(end)
             bar.update(end, rate=timing["steps"] * len(configs) / max(timing["segment_seconds"], 1e-9),
                        ret=float(np.mean(out.episode_return[out.done])) if out.done.any() else float("nan"))
             last = end == base.total_steps
@@ -242,8 +244,6 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
             if due or last or signals.signum:
                 save(logs, host, end)
                 saved_at = end
-            if on_segment is not None:
-                on_segment(end)
             if signals.signum and not last:
                 raise TrainingInterrupted(signals.signum, end, checkpoint_path(
                     run_dirs[0] / CHECKPOINT_DIR, end), root)
