@@ -22,8 +22,8 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "Config": "ddpg_jax.config",
     "train": "ddpg_jax.loop",
-    "TrainingDiverged": "ddpg_jax.loop",
-    "TrainingInterrupted": "ddpg_jax.loop",
+    "TrainingDiverged": "ddpg_jax.console",
+    "TrainingInterrupted": "ddpg_jax.console",
     "load_run": "ddpg_jax.resume",
     "evaluate": "ddpg_jax.evaluation",
     "render_video": "ddpg_jax.evaluation",

@@ -201,7 +201,7 @@ def _train_on_device(argv: list[str]) -> int:
         progress, overwrite = args.progress, args.overwrite
         compile_cache.enable(args.compile_cache)
     progress = progress and "--no-progress" not in argv
-    from ddpg_jax.loop import TrainingDiverged, TrainingInterrupted
+    from ddpg_jax.console import TrainingDiverged, TrainingInterrupted
     from ddpg_jax.ondevice.driver import train_runs
 
     try:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import signal
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ import numpy as np
 from ddpg_jax.atomic import write_atomic
 from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
-from ddpg_jax.console import Progress, StopSignals
+from ddpg_jax.console import Progress, StopSignals, TrainingDiverged, TrainingInterrupted
 from ddpg_jax.envs import EnvSpec, EnvStep, can_snapshot_mid_episode, make_env, step_env
 from ddpg_jax.evaluation import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
@@ -40,24 +39,14 @@ from ddpg_jax.resume import Counters, ResumePoint, non_finite_parts, resume_poin
 from ddpg_jax.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog
 from ddpg_jax.tracking import check_track, make_tracker
-from ddpg_jax.train_step import HEALTH_FIELDS, HostStep, TrainStep, make_host_step, train_step_for
-
-# The StepInfo fields a "train" record logs.
-LOSS_FIELDS = ("critic_loss", "actor_loss", "q_mean")
-
-
-class TrainingInterrupted(Exception):
-    """SIGINT or SIGTERM stopped training; a checkpoint of the last finished step was written."""
-
-    def __init__(self, signum: int, step: int, checkpoint: Path | None, run_dir: Path):
-        self.signum, self.step, self.checkpoint, self.run_dir = signum, step, checkpoint, run_dir
-        self.exit_code = 128 + signum  # the shell's convention: 130 for SIGINT, 143 for SIGTERM
-        where = f"wrote {checkpoint}" if checkpoint else "no checkpoint written"
-        super().__init__(f"{signal.Signals(signum).name} at step {step}; {where}")
-
-
-class TrainingDiverged(RuntimeError):
-    """A loss, the action or a parameter became non-finite; nothing after it was saved."""
+from ddpg_jax.train_step import (
+    HEALTH_FIELDS,
+    LOSS_FIELDS,
+    HostStep,
+    TrainStep,
+    make_host_step,
+    train_step_for,
+)
 
 
 def train(

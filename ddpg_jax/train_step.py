@@ -28,6 +28,8 @@ from ddpg_jax.replay import Buffer, BufferSample, Transition, make_buffer
 
 # What the step watches for non-finite values, in the order of ``TrainState.health``.
 HEALTH_FIELDS = ("critic_loss", "actor_loss", "q_mean", "action")
+# The StepInfo fields a "train" record of metrics.jsonl logs.
+LOSS_FIELDS = ("critic_loss", "actor_loss", "q_mean")
 
 
 class TrainState(NamedTuple):

@@ -39,10 +39,9 @@ from ddpg_jax.checkpoint import (
     save_checkpoint,
 )
 from ddpg_jax.config import Config
-from ddpg_jax.console import Progress, StopSignals
+from ddpg_jax.console import Progress, StopSignals, TrainingDiverged, TrainingInterrupted
 from ddpg_jax.envs import EnvSpec, PendulumState
 from ddpg_jax.evaluation import convergence_step, evaluate
-from ddpg_jax.loop import LOSS_FIELDS, TrainingDiverged, TrainingInterrupted
 from ddpg_jax.ondevice.batch import check_batch, check_memory, stacked_hyperparams
 from ddpg_jax.ondevice.scan import Carry, make_runner, runs_sharding, seed_keys, segments
 from ddpg_jax.plotting import plot_runs
@@ -50,7 +49,7 @@ from ddpg_jax.resources import available_memory
 from ddpg_jax.resume import template
 from ddpg_jax.rundir import CHECKPOINT_DIR, prepare_run_dir
 from ddpg_jax.runlog import RunLog, read_metrics, rewind
-from ddpg_jax.train_step import HEALTH_FIELDS
+from ddpg_jax.train_step import HEALTH_FIELDS, LOSS_FIELDS
 
 MANIFEST = "ondevice.json"
 
