@@ -11,7 +11,7 @@ line stay fast; jax loads with the first name that needs it)::
   ``evaluate`` (deterministic episodes of a policy), ``render_video``, ``plot_runs``;
 - building blocks: ``make_agent``, ``make_buffer``, ``make_noise``, ``make_train_step``
   (the fused step from those parts), ``train_step_for`` (all four from a config),
-  ``make_host_step`` (the host loop's flat-vector adapter), ``EnvTransition``,
+  ``host_transition`` (an environment step as the step's numpy input), ``EnvTransition``,
   ``make_env``, ``step_env``.
 """
 
@@ -33,7 +33,7 @@ _EXPORTS = {
     "make_noise": "ddpg_jax.noise",
     "make_train_step": "ddpg_jax.train_step",
     "train_step_for": "ddpg_jax.train_step",
-    "make_host_step": "ddpg_jax.train_step",
+    "host_transition": "ddpg_jax.train_step",
     "EnvTransition": "ddpg_jax.train_step",
     "TrainState": "ddpg_jax.train_step",
     "make_env": "ddpg_jax.envs",

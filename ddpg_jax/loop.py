@@ -42,9 +42,8 @@ from ddpg_jax.tracking import check_track, make_tracker
 from ddpg_jax.train_step import (
     HEALTH_FIELDS,
     LOSS_FIELDS,
-    HostStep,
     TrainStep,
-    make_host_step,
+    host_transition,
     train_step_for,
 )
 
@@ -112,14 +111,12 @@ def train(
         env.close()
 
 
-def _advance(step_fn, host: HostStep, state, obs: np.ndarray, action: np.ndarray, out: EnvStep):
+def _advance(step_fn, state, obs: np.ndarray, action: np.ndarray, out: EnvStep):
     """The one call into the train step: the transition ``(obs, action, out)`` and the
-    observation the next action is for, packed into one flat vector (``make_host_step``:
-    faster across the jit boundary than the pytree, ``experiments/bench/train_speed.py``).
-    Returns ``(state, next action, StepInfo)``."""
-    packed = host.pack(obs, action, out.reward, out.next_obs, out.terminated, out.truncated,
-                       out.policy_obs)
-    return step_fn(state, packed)
+    observation the next action is for, as float32 numpy arrays. Returns
+    ``(state, next action, StepInfo)``."""
+    transition = host_transition(obs, action, out.reward, out.next_obs, out.terminated, out.truncated)
+    return step_fn(state, transition, np.asarray(out.policy_obs, np.float32))
 
 
 class _Run:
@@ -138,8 +135,7 @@ class _Run:
         else:
             self.state, self.action, self.obs = start.state, start.action, start.obs
             self.c, self.last_saved = start.counters, start.path
-        self.host = make_host_step(ts)
-        self.step_fn = jax.jit(self.host.step, donate_argnums=0)
+        self.step_fn = jax.jit(ts.step, donate_argnums=0)
         self.first_action = jax.jit(ts.first_action, donate_argnums=0)
         self.act = jax.jit(ts.agent.act)
         self.eval_seconds = 0.0
@@ -218,7 +214,7 @@ class _Run:
         c.ep_len += 1
         if out.done and not self.capturable:
             self.reset_rng = out.reset_rng
-        self.state, self.action, losses = _advance(self.step_fn, self.host, self.state, self.obs, a, out)
+        self.state, self.action, losses = _advance(self.step_fn, self.state, self.obs, a, out)
         if t == self.start_step + 1:  # the first call compiles; keep it out of the steady-state rate
             np.asarray(self.action)
             self.first_step_seconds = self.elapsed()

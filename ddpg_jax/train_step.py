@@ -7,8 +7,9 @@ produced, samples a batch and updates the agent (once the buffer holds
 replay), and picks the next exploratory action. The host loop jits it once per run; an
 on-device loop can use it as the body of a ``lax.scan``.
 
-``make_host_step`` is the host loop's way into it: one flat float vector per call, which
-crosses into a jitted function faster than seven small arrays.
+The host loop calls it with numpy arrays (``host_transition``): measured against packing
+the seven arrays into one flat vector (``experiments/bench/train_speed.py``), the pytree
+call was as fast or faster, so there is no packed adapter.
 """
 
 from __future__ import annotations
@@ -269,32 +270,10 @@ def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32
     return make_train_step(agent, make_buffer(config, dtype), make_noise(config, act_dim), config)
 
 
-class HostStep(NamedTuple):
-    """``pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> [P]``
-    on the host, and ``step(state, packed) -> (state, action, StepInfo)`` to jit."""
-
-    pack: Callable[..., np.ndarray]
-    step: Callable[..., tuple[TrainState, jax.Array, StepInfo]]
-
-
-def make_host_step(ts: TrainStep) -> HostStep:
-    """``ts.step`` behind one flat vector, ``[obs, action, reward, next_obs, terminated,
-    truncated, policy_obs]`` in the step's dtype: one argument to transfer per call."""
-    o, a = ts.agent.obs_dim, ts.agent.act_dim
-    bounds = np.cumsum([0, o, a, 1, o, 1, 1, o])
-    np_dtype = np.dtype(ts.agent.dtype)
-
-    def pack(obs, action, reward, next_obs, terminated, truncated, policy_obs) -> np.ndarray:
-        out = np.empty((bounds[-1],), np_dtype)
-        for value, lo, hi in zip((obs, action, reward, next_obs, terminated, truncated, policy_obs),
-                                 bounds[:-1], bounds[1:]):
-            out[lo:hi] = value
-        return out
-
-    def step(state: TrainState, packed: jax.Array):
-        parts = [packed[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
-        obs, action, reward, next_obs, terminated, truncated, policy_obs = parts
-        transition = EnvTransition(obs, action, reward[0], next_obs, terminated[0], truncated[0])
-        return ts.step(state, transition, policy_obs)
-
-    return HostStep(pack, step)
+def host_transition(obs, action, reward, next_obs, terminated, truncated,
+                    dtype=np.float32) -> EnvTransition:
+    """An environment step on the host as the ``EnvTransition`` the step takes: numpy
+    arrays of the run's dtype, so every call has the same argument types (one compile)."""
+    as_dtype = np.dtype(dtype).type
+    return EnvTransition(np.asarray(obs, dtype), np.asarray(action, dtype), as_dtype(reward),
+                         np.asarray(next_obs, dtype), as_dtype(terminated), as_dtype(truncated))

@@ -4,10 +4,11 @@ exactly as that value in the config, and vmap over them equals separate runs."""
 import jax
 import numpy as np
 import pytest
+from stepping import host_call
 
 from ddpg_jax.config import Config
 from ddpg_jax.hyperparams import FLOAT_FIELDS, hyperparams_of, stack_hyperparams
-from ddpg_jax.train_step import make_host_step, train_step_for
+from ddpg_jax.train_step import train_step_for
 
 SMALL = Config(hidden_sizes=(16, 16), batch_size=8, buffer_size=64, learning_starts=8,
                buffer="prioritized", n_step=2)
@@ -17,14 +18,14 @@ CHANGED = dict(actor_lr=3e-4, critic_lr=2e-3, tau=0.02, gamma=0.95, noise_scale=
 
 def _inputs(count=40, seed=0):
     rng = np.random.default_rng(seed)
-    host = make_host_step(train_step_for(SMALL, 3, 1))
+    host = host_call(train_step_for(SMALL, 3, 1))
     return [host.pack(rng.normal(size=3), rng.uniform(-1, 1, 1), rng.normal(), rng.normal(size=3),
                       0.0, float(t % 13 == 12), rng.normal(size=3)) for t in range(count)]
 
 
 def _run(config, hyper=None, inputs=None):
     ts = train_step_for(config, 3, 1)
-    step = jax.jit(make_host_step(ts).step)
+    step = jax.jit(host_call(ts).step)
     state = jax.jit(ts.init)(jax.random.PRNGKey(0), hyper)
     for packed in inputs:
         state, _, _ = step(state, packed)
@@ -55,7 +56,7 @@ def test_vmap_over_hyperparams_equals_separate_runs():
     inputs = _inputs(30)
     configs = [SMALL, SMALL.replace(actor_lr=1e-3, tau=0.05, noise_scale=0.05)]
     ts = train_step_for(SMALL, 3, 1)
-    step = jax.jit(jax.vmap(make_host_step(ts).step, in_axes=(0, None)))
+    step = jax.jit(jax.vmap(host_call(ts).step, in_axes=(0, None)))
     keys = jax.numpy.stack([jax.random.PRNGKey(0)] * 2)
     state = jax.jit(jax.vmap(ts.init))(keys, stack_hyperparams(configs))
     for packed in inputs:

@@ -21,10 +21,12 @@ if os.environ.get("DDPG_JAX_REQUIRE_TORCH"):
 else:
     torch = pytest.importorskip("torch", reason="the parity tests need PyTorch: pip install torch==2.13.0")
 
+from stepping import host_call  # noqa: E402
+
 from ddpg_jax import cli, parity  # noqa: E402
 from ddpg_jax.config import Config  # noqa: E402
 from ddpg_jax.parity import Draws  # noqa: E402
-from ddpg_jax.train_step import make_host_step, train_step_for  # noqa: E402
+from ddpg_jax.train_step import train_step_for  # noqa: E402
 
 # Random-action Pendulum data with done = terminated or truncated, so that some targets
 # do not bootstrap.
@@ -81,12 +83,12 @@ def test_recording_step_reports_the_draws_of_the_unchanged_step():
     config = Config(hidden_sizes=(8,), batch_size=4, learning_starts=3, buffer_size=16,
                     noise="gaussian", noise_scale=0.3)
     ts = train_step_for(config, 3, 1)
-    host = make_host_step(ts)
+    host = host_call(ts)
     first_action, recording = parity.recording_step(ts)
     packed = host.pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
     init = jax.jit(ts.init)
     a = jax.jit(host.step)(init(jax.random.PRNGKey(0)), packed)
-    b = jax.jit(recording)(init(jax.random.PRNGKey(0)), packed)
+    b = jax.jit(recording)(init(jax.random.PRNGKey(0)), *packed)
     assert len(a) == len(b) == 3 and isinstance(b[2], Draws)
     np.testing.assert_array_equal(a[1], b[1])  # the same action from the same state
 
@@ -94,7 +96,7 @@ def test_recording_step_reports_the_draws_of_the_unchanged_step():
     state, action, draws = jax.jit(first_action)(state, np.ones(3, np.float32))
     step, act = jax.jit(recording), jax.jit(ts.agent.act)
     for t in range(1, 6):
-        state, action, draws = step(state, packed)
+        state, action, draws = step(state, *packed)
         if t < config.learning_starts:
             assert (draws.indices == -1).all()
         else:
@@ -110,10 +112,10 @@ def test_recorded_uniform_is_the_warm_up_action():
     config = Config(hidden_sizes=(8,), batch_size=4, learning_starts=3, buffer_size=16, warmup_steps=10)
     ts = train_step_for(config, 3, 1)
     first_action, recording = parity.recording_step(ts)
-    packed = make_host_step(ts).pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
+    packed = host_call(ts).pack(np.ones(3), np.zeros(1), -1.0, np.ones(3), False, False, np.ones(3))
     state, action, draws = jax.jit(first_action)(jax.jit(ts.init)(jax.random.PRNGKey(2)), np.ones(3))
     np.testing.assert_array_equal(action, draws.uniform)
-    state, action, draws = jax.jit(recording)(state, packed)
+    state, action, draws = jax.jit(recording)(state, *packed)
     np.testing.assert_array_equal(action, draws.uniform)
 
 

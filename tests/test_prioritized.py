@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
+from stepping import host_call
 
 from ddpg_jax.checkpoint import load_checkpoint, save_checkpoint
 from ddpg_jax.config import Config
@@ -21,7 +22,7 @@ from ddpg_jax.replay import nstep
 from ddpg_jax.replay.base import Transition
 from ddpg_jax.replay.prioritized import beta_schedule, make_prioritized_buffer
 from ddpg_jax.replay.sum_tree import make_sum_tree
-from ddpg_jax.train_step import make_host_step, train_step_for
+from ddpg_jax.train_step import train_step_for
 
 DRAWS = 200_000
 BATCH = 128
@@ -190,7 +191,7 @@ def test_fused_step_with_per_and_n_step_learns_and_does_not_recompile(tmp_path):
     cfg = Config(buffer="prioritized", n_step=3, buffer_size=300, batch_size=16,
                  learning_starts=20, hidden_sizes=(16, 16), per_beta_steps=100)
     base = train_step_for(cfg, 3, 1)
-    ts = make_host_step(base)
+    ts = host_call(base)
     step = jax.jit(ts.step, donate_argnums=0)
     state = jax.jit(base.init)(jax.random.PRNGKey(0))  # one compile instead of many eager ops
     rng = np.random.default_rng(0)

@@ -4,9 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from stepping import host_call
 
 from ddpg_jax.config import Config
-from ddpg_jax.train_step import EnvTransition, make_host_step, train_step_for
+from ddpg_jax.train_step import EnvTransition, train_step_for
 
 SMALL = dict(hidden_sizes=(16, 16), batch_size=8, buffer_size=64, learning_starts=8)
 
@@ -14,7 +15,7 @@ SMALL = dict(hidden_sizes=(16, 16), batch_size=8, buffer_size=64, learning_start
 def _parts(cfg):
     """The train step and its host adapter."""
     ts = train_step_for(cfg, 3, 1)
-    return ts, make_host_step(ts)
+    return ts, host_call(ts)
 
 
 def _packed(host, rng, terminated=0.0, truncated=0.0):
@@ -130,9 +131,9 @@ def _transitions(rng, count):
 
 @pytest.mark.parametrize("buffer", ["uniform", "prioritized"])
 def test_pytree_step_equals_host_step_and_scans(buffer):
-    """The pytree step, the flat host adapter and a lax.scan over the pytree step give
-    the same states and actions, bit for bit: the host adapter only moves bytes, and
-    the step can be a scan body."""
+    """The jitted step called from the host (numpy arrays, one call per step) and a
+    lax.scan over the same step give the same states and actions, bit for bit: the step
+    can be a scan body."""
     ts, host = _parts(Config(**SMALL, buffer=buffer, n_step=2))
     rng = np.random.default_rng(3)
     xs, policy = _transitions(rng, 30)

@@ -1,7 +1,7 @@
 """The training-run comparison: both implementations train on one stream of draws.
 
-The JAX side is the host loop's protocol (``envs.step_env`` and the train step behind
-``make_host_step``) without evaluations or files. Its step is wrapped here, not changed:
+The JAX side is the host loop's protocol (``envs.step_env`` and the train step called
+with ``host_transition``) without evaluations or files. Its step is wrapped here, not changed:
 ``recording_step`` re-derives, from the state's key, the standard normal under the
 exploration noise and the warm-up uniform that the step drew, and takes the slots it
 learned from out of ``StepInfo``. The torch loop replays exactly those draws
@@ -33,7 +33,7 @@ from ddpg_jax.train_step import (
     TrainStep,
     act_keys,
     first_action_keys,
-    make_host_step,
+    host_transition,
     step_keys,
     train_step_for,
 )
@@ -59,18 +59,17 @@ def _action_draws(ts: TrainStep, act_key: jax.Array) -> tuple[jax.Array, jax.Arr
 
 
 def recording_step(ts: TrainStep):
-    """``(first_action, step)``: the train step's ``first_action(state, obs)`` and host
-    step ``step(state, packed)``, each also returning its ``Draws``."""
-    host = make_host_step(ts)
+    """``(first_action, step)``: the train step's ``first_action(state, obs)`` and
+    ``step(state, transition, policy_obs)``, each also returning its ``Draws``."""
 
     def first_action(state, obs):
         _, act_key = first_action_keys(state.key)
         state, action, info = ts.first_action(state, obs)
         return state, action, Draws(info.indices, *_action_draws(ts, act_key))
 
-    def step(state, packed):
+    def step(state, transition, policy_obs):
         act_key = step_keys(state.key).act
-        state, action, info = host.step(state, packed)
+        state, action, info = ts.step(state, transition, policy_obs)
         return state, action, Draws(info.indices, *_action_draws(ts, act_key))
 
     return first_action, step
@@ -93,7 +92,6 @@ def run_jax_recorded(config: Config, steps: int, dtype) -> JaxRun:
     """The JAX host loop's protocol for ``steps`` environment steps, recording the draws."""
     env, spec = make_env(config.env_id)
     ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype)
-    host = make_host_step(ts)
     first_action, step = recording_step(ts)
     step_fn = jax.jit(step, donate_argnums=0)
     state = jax.jit(ts.init)(jax.random.PRNGKey(config.seed))
@@ -108,9 +106,9 @@ def run_jax_recorded(config: Config, steps: int, dtype) -> JaxRun:
         a = np.asarray(action)
         out = step_env(env, spec, a)
         episode_return += out.reward
-        packed = host.pack(obs, a, out.reward, out.next_obs, out.terminated, out.truncated,
-                           out.policy_obs)
-        state, action, draws = step_fn(state, packed)
+        transition = host_transition(obs, a, out.reward, out.next_obs, out.terminated,
+                                     out.truncated, dtype)
+        state, action, draws = step_fn(state, transition, np.asarray(out.policy_obs, dtype))
         recorded.append(draws)
         obs = out.policy_obs
         if out.done:

@@ -40,7 +40,7 @@ from ddpg_jax.replay import Transition, make_prioritized_buffer, make_uniform_bu
 from ddpg_jax.replay.prioritized import PrioritizedState
 from ddpg_jax.replay.ring import RingState
 from ddpg_jax.replay.sum_tree import make_sum_tree
-from ddpg_jax.train_step import make_host_step, train_step_for
+from ddpg_jax.train_step import host_transition, train_step_for
 
 OBS, ACT = 3, 1
 BATCH = 128
@@ -87,24 +87,23 @@ def fused_variants(rng):
                      ("prioritized n=3", {"buffer": "prioritized", "n_step": 3})]:
         config = Config(buffer_size=100_000, batch_size=BATCH, **kw)
         ts = train_step_for(config, OBS, ACT)
-        host = make_host_step(ts)
-        step = jax.jit(host.step, donate_argnums=0)
+        step = jax.jit(ts.step, donate_argnums=0)
         state = jax.jit(ts.init)(jax.random.PRNGKey(0))
         state = state._replace(buffer=full_state(ts.buffer, 100_000, rng))
-        packed = [host.pack(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), -rng.random(),
-                          rng.normal(size=OBS), 0.0, i % 200 == 199, rng.normal(size=OBS))
-                  for i in range(64)]
+        packed = [(host_transition(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), -rng.random(),
+                                   rng.normal(size=OBS), 0.0, i % 200 == 199),
+                   rng.normal(size=OBS).astype(np.float32)) for i in range(64)]
         holder = {"state": state, "i": 0}
 
         def run(calls, holder=holder, step=step, packed=packed):
             s, i = holder["state"], holder["i"]
             for _ in range(5):  # settle caches after the other variants ran
-                s, a, _ = step(s, packed[i % 64])
+                s, a, _ = step(s, *packed[i % 64])
                 i += 1
             np.asarray(a)
             t0 = time.perf_counter()
             for _ in range(calls):
-                s, a, _ = step(s, packed[i % 64])
+                s, a, _ = step(s, *packed[i % 64])
                 i += 1
                 np.asarray(a)  # the host loop waits for each action
             holder["state"], holder["i"] = s, i

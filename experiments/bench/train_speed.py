@@ -17,8 +17,9 @@ noisy), and the table reports medians:
   the step called through the packed vector and through the pytree;
 - fused step: µs per jitted call (add + sample + update + next action) with the
   environment left out, synchronising on the action each step as the loop does: through
-  the host loop's flat packed vector (``make_host_step``), and with the transition as a
-  pytree of seven numpy arrays (``TrainStep.step``);
+  one flat packed vector (``packed_step`` below, the host loop's way until the pytree
+  call measured as fast), and with the transition as a pytree of seven numpy arrays
+  (``TrainStep.step``, what the loop does);
 - update only: µs per ``agent.update`` with async dispatch (the arithmetic alone);
 - FLOPs of one fused step from XLA's cost analysis, and the matmul rate of this machine
   (a jitted chain of [128, 256] x [256, 256] products, XLA's own kernel);
@@ -37,6 +38,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -44,7 +46,7 @@ import numpy as np
 
 from ddpg_jax.config import Config
 from ddpg_jax.replay import Batch
-from ddpg_jax.train_step import EnvTransition, make_host_step, train_step_for
+from ddpg_jax.train_step import EnvTransition, train_step_for
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -59,6 +61,31 @@ def fused_step_us(step, state, inputs, n):
         state, action, _ = step(state, *inputs[i % len(inputs)])
         np.asarray(action)
     return state, (time.perf_counter() - t0) / n * 1e6
+
+
+class PackedStep(NamedTuple):
+    pack: Any
+    step: Any
+
+
+def packed_step(ts) -> PackedStep:
+    """The alternative the loop measured against: ``[obs, action, reward, next_obs,
+    terminated, truncated, policy_obs]`` as one float32 vector, unpacked inside the jit."""
+    o, a = ts.agent.obs_dim, ts.agent.act_dim
+    bounds = np.cumsum([0, o, a, 1, o, 1, 1, o])
+
+    def pack(*values):
+        out = np.empty((bounds[-1],), np.float32)
+        for value, lo, hi in zip(values, bounds[:-1], bounds[1:]):
+            out[lo:hi] = value
+        return out
+
+    def step(state, packed):
+        obs, action, reward, next_obs, term, trunc, policy = (
+            packed[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:]))
+        return ts.step(state, EnvTransition(obs, action, reward[0], next_obs, term[0], trunc[0]), policy)
+
+    return PackedStep(pack, step)
 
 
 def protocol_sps(ts, host, state, variant, steps):
@@ -157,7 +184,7 @@ def main():
     config = Config()
     loop_config = config.replace(total_steps=args.loop_steps, eval_every=0, eval_episodes=1)
     ts = train_step_for(config, 3, 1)
-    host = make_host_step(ts)
+    host = packed_step(ts)
     step = jax.jit(host.step, donate_argnums=0)
     tree_step = jax.jit(ts.step, donate_argnums=0)
     update = jax.jit(ts.agent.update, donate_argnums=1)
