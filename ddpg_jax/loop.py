@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import signal
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ import numpy as np
 from ddpg_jax.atomic import write_atomic
 from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
-from ddpg_jax.console import Progress, StopSignals
+from ddpg_jax.console import Progress, StopSignals, TrainingDiverged, TrainingInterrupted
 from ddpg_jax.envs import EnvSpec, EnvStep, can_snapshot_mid_episode, make_env, step_env
 from ddpg_jax.evaluation import convergence_step, evaluate
 from ddpg_jax.plotting import plot_runs
@@ -40,24 +39,13 @@ from ddpg_jax.resume import Counters, ResumePoint, non_finite_parts, resume_poin
 from ddpg_jax.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog
 from ddpg_jax.tracking import check_track, make_tracker
-from ddpg_jax.train_step import HEALTH_FIELDS, HostStep, TrainStep, make_host_step, train_step_for
-
-# The StepInfo fields a "train" record logs.
-LOSS_FIELDS = ("critic_loss", "actor_loss", "q_mean")
-
-
-class TrainingInterrupted(Exception):
-    """SIGINT or SIGTERM stopped training; a checkpoint of the last finished step was written."""
-
-    def __init__(self, signum: int, step: int, checkpoint: Path | None, run_dir: Path):
-        self.signum, self.step, self.checkpoint, self.run_dir = signum, step, checkpoint, run_dir
-        self.exit_code = 128 + signum  # the shell's convention: 130 for SIGINT, 143 for SIGTERM
-        where = f"wrote {checkpoint}" if checkpoint else "no checkpoint written"
-        super().__init__(f"{signal.Signals(signum).name} at step {step}; {where}")
-
-
-class TrainingDiverged(RuntimeError):
-    """A loss, the action or a parameter became non-finite; nothing after it was saved."""
+from ddpg_jax.train_step import (
+    HEALTH_FIELDS,
+    LOSS_FIELDS,
+    TrainStep,
+    host_transition,
+    train_step_for,
+)
 
 
 def train(
@@ -123,14 +111,12 @@ def train(
         env.close()
 
 
-def _advance(step_fn, host: HostStep, state, obs: np.ndarray, action: np.ndarray, out: EnvStep):
+def _advance(step_fn, state, obs: np.ndarray, action: np.ndarray, out: EnvStep):
     """The one call into the train step: the transition ``(obs, action, out)`` and the
-    observation the next action is for, packed into one flat vector (``make_host_step``:
-    faster across the jit boundary than the pytree, ``experiments/bench/train_speed.py``).
-    Returns ``(state, next action, StepInfo)``."""
-    packed = host.pack(obs, action, out.reward, out.next_obs, out.terminated, out.truncated,
-                       out.policy_obs)
-    return step_fn(state, packed)
+    observation the next action is for, as float32 numpy arrays. Returns
+    ``(state, next action, StepInfo)``."""
+    transition = host_transition(obs, action, out.reward, out.next_obs, out.terminated, out.truncated)
+    return step_fn(state, transition, np.asarray(out.policy_obs, np.float32))
 
 
 class _Run:
@@ -149,8 +135,7 @@ class _Run:
         else:
             self.state, self.action, self.obs = start.state, start.action, start.obs
             self.c, self.last_saved = start.counters, start.path
-        self.host = make_host_step(ts)
-        self.step_fn = jax.jit(self.host.step, donate_argnums=0)
+        self.step_fn = jax.jit(ts.step, donate_argnums=0)
         self.first_action = jax.jit(ts.first_action, donate_argnums=0)
         self.act = jax.jit(ts.agent.act)
         self.eval_seconds = 0.0
@@ -229,7 +214,7 @@ class _Run:
         c.ep_len += 1
         if out.done and not self.capturable:
             self.reset_rng = out.reset_rng
-        self.state, self.action, losses = _advance(self.step_fn, self.host, self.state, self.obs, a, out)
+        self.state, self.action, losses = _advance(self.step_fn, self.state, self.obs, a, out)
         if t == self.start_step + 1:  # the first call compiles; keep it out of the steady-state rate
             np.asarray(self.action)
             self.first_step_seconds = self.elapsed()
