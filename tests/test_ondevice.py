@@ -22,8 +22,8 @@ import pytest
 
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
+from ddpg_jax.console import TrainingInterrupted
 from ddpg_jax.hyperparams import stack_hyperparams
-from ddpg_jax.loop import TrainingInterrupted
 from ddpg_jax.ondevice import make_runner, seed_keys, train, train_many
 from ddpg_jax.ondevice.batch import check_batch, check_memory, combinations, parse_seeds
 from ddpg_jax.ondevice.driver import resume_batch, train_runs
