@@ -1,0 +1,150 @@
+"""``ddpg-jax evaluate | plot | parity | info``: what reads run directories, compares with
+the torch reference, or describes the setup."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ddpg_jax import compile_cache
+from ddpg_jax.cli.args import COMMANDS, _Parser
+from ddpg_jax.config import MAX_EVAL_EPISODES, UINT32_MAX, Config
+
+
+def _evaluate(argv: list[str]) -> int:
+    parser = _Parser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"])
+    parser.add_argument("run_dir", type=Path, help="a run directory written by `ddpg-jax train`")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
+    parser.add_argument("--eval-seed", type=int, default=None, help="episode i starts from reset(seed=S+i) (default: the run's eval_seed)")
+    parser.add_argument("--video", type=Path, default=None, help="also render one episode to this .gif or .mp4")
+    parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
+    parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
+    args = parser.parse_args(argv)
+    _check_range("episodes", args.episodes, 1, MAX_EVAL_EPISODES)
+    _check_range("eval_seed", args.eval_seed, 0, UINT32_MAX)
+    if args.video:
+        _check_video(args.video)
+
+    import jax
+
+    from ddpg_jax.checkpoint import checkpoint_path
+    from ddpg_jax.console import Progress
+    from ddpg_jax.envs import make_env
+    from ddpg_jax.evaluation import evaluate, render_video
+    from ddpg_jax.resources import check_eval_resources
+    from ddpg_jax.resume import load_run
+    from ddpg_jax.rundir import CHECKPOINT_DIR
+
+    compile_cache.enable(args.compile_cache)
+    config, ts, state = load_run(args.run_dir, args.checkpoint)
+    step = int(state.env_steps)
+    checkpoint = args.checkpoint or checkpoint_path(args.run_dir / CHECKPOINT_DIR, step)
+    act = jax.jit(ts.agent.act)
+
+    def policy(obs):
+        return act(state.agent.actor_params, obs)
+
+    episodes = args.episodes or config.eval_episodes
+    seed = config.eval_seed if args.eval_seed is None else args.eval_seed
+    env, spec = make_env(config.env_id)
+    env.close()
+    check_eval_resources(episodes, spec)
+    limit = env.spec.max_episode_steps if env.spec else None
+    bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
+                   fields=())
+    try:
+        metrics = evaluate(policy, config.env_id, episodes, seed, progress=bar.update)
+    finally:
+        bar.stop()
+    result = {"checkpoint": str(checkpoint), "step": step, **metrics}
+    if args.video:
+        result["video"] = str(render_video(policy, config.env_id, args.video, seed=seed))
+    if args.json:
+        print(json.dumps(result, indent=2, allow_nan=False))
+    else:
+        print(f"{config.env_id}: checkpoint {checkpoint} (step {step}), {episodes} episodes "
+              f"from seed {seed}")
+        for key, value in result.items():
+            if isinstance(value, float):
+                print(f"  {key:<24} {value:10.3f}")
+        if args.video:
+            print(f"  {'video':<24} {result['video']}")
+    return 0
+
+
+def _check_range(name: str, value: int | None, low: int, high: int) -> None:
+    if value is not None and not low <= value <= high:
+        raise ValueError(f"{name}={value!r} is invalid; allowed: an integer in [{low}, {high}]")
+
+
+def _check_video(path: Path) -> None:
+    """The video's suffix and that its file can be written, before the evaluation runs."""
+    from ddpg_jax.atomic import check_writable
+
+    if path.suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"video={str(path)!r} has suffix {path.suffix!r}; allowed: '.gif' or '.mp4'")
+    check_writable(path)
+
+
+def _plot(argv: list[str]) -> int:
+    parser = _Parser(prog="ddpg-jax plot", description=COMMANDS["plot"])
+    parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
+    parser.add_argument("--out", type=Path, default=None, help="the PNG to write (default: RUN_DIR/rewards.png for one run, "
+                        "plot.png beside the first run for several, e.g. runs/plot.png)")
+    parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes (default: 10)")
+    args = parser.parse_args(argv)
+    if args.window < 1:
+        raise ValueError(f"window={args.window!r} is invalid; allowed: an integer >= 1")
+    from ddpg_jax.atomic import check_writable
+    from ddpg_jax.plotting import default_plot_path, plot_path, plot_runs
+
+    out = args.out or default_plot_path(args.run_dirs)
+    check_writable(plot_path(out))  # before reading the runs
+    print(f"wrote {plot_runs(args.run_dirs, out, window=args.window)}")
+    return 0
+
+
+def _parity(argv: list[str]) -> int:
+    parser = _Parser(
+        prog="ddpg-jax parity", description=COMMANDS["parity"] + " (needs torch). Exit status 1 "
+        "when a tolerance is broken.")
+    parser.add_argument("--steps", type=int, default=100, help="updates to run; the table shows the differences after 0, 1 and N (default 100)")
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="precision of both implementations")
+    parser.add_argument("--run", type=int, default=0, metavar="ENV_STEPS", help="also compare a training run of this many environment steps, episode by episode (default 0: no run)")
+    parser.add_argument("--config", type=Path, default=None, help="TOML file of config fields (default: the default config)")
+    parser.add_argument("--buffer", choices=["uniform", "prioritized"], default=None, help="replay buffer of both implementations (default: the config's)")
+    parser.add_argument("--n-step", type=int, default=None, help="n of the n-step returns (default: the config's)")
+    parser.add_argument("--json", action="store_true", help="print the differences as JSON")
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        raise ValueError(f"steps={args.steps!r} is invalid; allowed: an integer >= 1")
+    if args.run < 0:
+        raise ValueError(f"run={args.run!r} is invalid; allowed: an integer >= 0")
+    from ddpg_jax.parity import format_report, run_parity
+
+    config = Config.from_file(args.config) if args.config else Config()
+    overrides = {"buffer": args.buffer, "n_step": args.n_step}
+    config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
+    report = run_parity(config, steps=args.steps, dtype=args.dtype, run_steps=args.run)
+    print(json.dumps(report.to_dict(), indent=2, allow_nan=False) if args.json
+          else format_report(report))
+    return 0 if report.ok else 1
+
+
+def _info(argv: list[str]) -> int:
+    argparse.ArgumentParser(prog="ddpg-jax info", description=COMMANDS["info"]).parse_args(argv)
+    from ddpg_jax.info import collect
+
+    found = collect()
+    for name, version in found["versions"].items():
+        print(f"{name:<13} {version or 'not installed'}")
+    print(f"{'backend':<13} {found['backend']}")
+    print(f"{'devices':<13} {', '.join(found['devices'])}")
+    cache = found["compilation_cache"]
+    print(f"{'compile cache':<13} {cache or f'off ({compile_cache.ENV_VAR}=off)'}")
+    return 0
+
+
