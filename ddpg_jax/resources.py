@@ -24,43 +24,57 @@ def available_memory() -> int | None:
         return None
 
 
-def check_resources(config: Config, spec: EnvSpec) -> None:
-    """Refuses a training run whose sizes cannot fit in memory, naming the field to shrink.
-
-    A rough upper estimate: the buffer, eight float32 copies of the parameters (online,
-    target, two Adam moments, gradients, updates, ...) and a dozen batch-sized
-    activations per hidden unit.
-
-    Raises:
-      ValueError: the estimate exceeds 80% of the available memory.
-    """
-    o, a = spec.obs_dim, spec.act_dim
+def memory_parts(config: Config, obs_dim: int, act_dim: int, runs: int = 1) -> dict[str, int]:
+    """Bytes ``runs`` runs of ``config`` need, by the field that sizes each part: a rough
+    upper estimate of the buffer, eight float32 copies of the parameters (online, target,
+    two Adam moments, gradients, updates, ...) and a dozen batch-sized activations per
+    hidden unit."""
+    o, a = obs_dim, act_dim
     hidden = config.hidden_sizes
 
     def mlp(n_in: int, n_out: int) -> int:
         sizes = (n_in, *hidden, n_out)
         return sum(i * j + j for i, j in zip(sizes[:-1], sizes[1:], strict=True))
 
-    parts = {
-        # Per slot: obs, action, reward, next_obs, terminated, episode_end, and for
-        # prioritized replay about 8/7 sum-tree nodes (rounded up to 2).
-        "buffer_size": 4 * config.buffer_size * (2 * o + a + 3 + 2 * (config.buffer == "prioritized")),
-        "hidden_sizes": 4 * 8 * (mlp(o, a) + mlp(o + a, 1)),
-        "batch_size": 4 * 12 * config.batch_size * (sum(hidden) + o + a),
+    # Per slot: obs, action, reward, next_obs, terminated, episode_end, and for
+    # prioritized replay about 8/7 sum-tree nodes (rounded up to 2).
+    slot = 2 * o + a + 3 + 2 * (config.buffer == "prioritized")
+    return {
+        "buffer_size": runs * 4 * config.buffer_size * slot,
+        "hidden_sizes": runs * 4 * 8 * (mlp(o, a) + mlp(o + a, 1)),
+        "batch_size": runs * 4 * 12 * config.batch_size * (sum(hidden) + o + a),
     }
-    available = available_memory()
-    if available is None:
-        return
+
+
+def over_budget(config: Config, parts: dict[str, int], available: int | None) -> tuple[str, str, int] | None:
+    """``(field, its value as shown, total bytes)`` where ``parts`` exceed 80% of
+    ``available`` (the field of the largest part), else None."""
     total = sum(parts.values())
-    if total > 0.8 * available:
-        field = max(parts, key=parts.get)
-        value = getattr(config, field)
-        shown = list(value) if isinstance(value, tuple) else value
+    if available is None or total <= 0.8 * available:
+        return None
+    field = max(parts, key=parts.get)
+    value = getattr(config, field)
+    shown = list(value) if isinstance(value, tuple) else value
+    return field, str(shown)[:60], total
+
+
+def check_resources(config: Config, spec: EnvSpec) -> None:
+    """Refuses a training run whose sizes cannot fit in memory, naming the field to shrink.
+
+    Raises:
+      ValueError: the estimate (``memory_parts``) exceeds 80% of the available memory.
+    """
+    available = available_memory()
+    found = over_budget(config, memory_parts(config, spec.obs_dim, spec.act_dim), available)
+    if found:
+        field, shown, total = found
         raise ValueError(
-            f"{field}={str(shown)[:60]} is invalid: the run would need about {total / 2**30:.1f} "
-            f"GiB of memory (obs_dim {o}, act_dim {a}), {available / 2**30:.1f} GiB are available; "
+            f"{field}={shown} is invalid: the run would need about {total / 2**30:.1f} "
+            f"GiB of memory (obs_dim {spec.obs_dim}, act_dim {spec.act_dim}), "
+            f"{available / 2**30:.1f} GiB are available; "
             "allowed: a smaller buffer_size, hidden_sizes or batch_size"
         )
+
 
 
 # An evaluation keeps one environment per episode: a classic-control one holds ~6 KiB

@@ -8,6 +8,7 @@ from typing import Any
 
 from ddpg_jax.config import Config
 from ddpg_jax.hyperparams import FLOAT_FIELDS, stack_hyperparams
+from ddpg_jax.resources import memory_parts, over_budget
 
 # The fields a batch may vary: the float hyperparameters, carried as arrays in the train
 # state. Every other field (sizes, buffer, schedule) is the same for all runs of a call.
@@ -84,24 +85,6 @@ def stacked_hyperparams(configs: list[Config]) -> Any:
     return stack_hyperparams(configs)
 
 
-def memory_parts(config: Config, runs: int, obs_dim: int, act_dim: int) -> dict[str, int]:
-    """Bytes a batch of ``runs`` on-device runs needs, by the field that sizes each part:
-    per run the host loop's estimate (``loop.check_resources``: buffer, eight copies of the
-    parameters, batch activations)."""
-    hidden = config.hidden_sizes
-
-    def mlp(n_in: int, n_out: int) -> int:
-        sizes = (n_in, *hidden, n_out)
-        return sum(i * j + j for i, j in zip(sizes[:-1], sizes[1:], strict=True))
-
-    slot = 2 * obs_dim + act_dim + 3 + 2 * (config.buffer == "prioritized")
-    return {
-        "buffer_size": runs * 4 * config.buffer_size * slot,
-        "hidden_sizes": runs * 4 * 8 * (mlp(obs_dim, act_dim) + mlp(obs_dim + act_dim, 1)),
-        "batch_size": runs * 4 * 12 * config.batch_size * (sum(hidden) + obs_dim + act_dim),
-    }
-
-
 def check_memory(config: Config, runs: int, obs_dim: int, act_dim: int,
                  available: int | None) -> None:
     """Refuses a batch that cannot fit in ``available`` bytes, naming the field to shrink
@@ -110,15 +93,12 @@ def check_memory(config: Config, runs: int, obs_dim: int, act_dim: int,
     Raises:
       ValueError: the total is over 80% of ``available``.
     """
-    parts = memory_parts(config, runs, obs_dim, act_dim)
-    total = sum(parts.values())
-    if available is None or total <= 0.8 * available:
+    found = over_budget(config, memory_parts(config, obs_dim, act_dim, runs), available)
+    if not found:
         return
-    field = max(parts, key=parts.get)
-    value = getattr(config, field)
-    shown = list(value) if isinstance(value, tuple) else value
+    field, shown, total = found
     raise ValueError(
-        f"{field}={str(shown)[:60]} is invalid for {runs} on-device runs: they would need about "
+        f"{field}={shown} is invalid for {runs} on-device runs: they would need about "
         f"{total / 2**30:.1f} GiB of memory (one replay buffer per run), "
         f"{available / 2**30:.1f} GiB are available; allowed: a smaller {field}, or fewer runs "
         "(--seeds, value lists)"
