@@ -211,3 +211,14 @@ def test_two_seeds_learn_in_5000_steps():
     out = train_many(cfg, seed_keys(SEEDS))
     returns = np.asarray(out.eval.returns).mean(-1)  # [runs, evals]
     assert (returns[:, -1] > -400).all() and (returns[:, -1] - returns[:, 0] > 600).all(), returns
+
+
+def test_a_batch_into_a_run_directory_another_process_writes_is_refused(tmp_path):
+    """The on-device driver takes each run directory's lock, as train does."""
+    from ddpg_jax.rundir import RunDirBusy, lock_run_dir
+
+    config = Config(hidden_sizes=(8,), total_steps=50, eval_every=0, eval_episodes=1)
+    with lock_run_dir(tmp_path / "seed1", create=True):
+        with pytest.raises(RunDirBusy, match="seed1"):
+            train_runs([config, config.replace(seed=1)], tmp_path, ["seed0", "seed1"], quiet=True)
+    assert not (tmp_path / "seed0" / "metrics.jsonl").exists()

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ddpg_jax.atomic import write_atomic
 from ddpg_jax.checkpoint import (
     CheckpointError,
     checkpoint_path,
@@ -47,7 +48,7 @@ from ddpg_jax.ondevice.scan import Carry, make_runner, runs_sharding, seed_keys,
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.resources import available_memory
 from ddpg_jax.resume import template
-from ddpg_jax.rundir import CHECKPOINT_DIR, prepare_run_dir
+from ddpg_jax.rundir import CHECKPOINT_DIR, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog, read_metrics, rewind
 from ddpg_jax.train_step import HEALTH_FIELDS, LOSS_FIELDS
 
@@ -160,6 +161,15 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
     check_memory(base, len(configs), runner.env.obs_dim, runner.env.act_dim, available_memory())
     root = Path(root)
     run_dirs = [root / name for name in names]
+    with contextlib.ExitStack() as locks:  # each run directory's lock, held to the last file
+        for run_dir in run_dirs:
+            locks.enter_context(lock_run_dir(run_dir, create=not resume))
+        return _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resume,
+                             progress, quiet, on_segment)
+
+
+def _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resume, progress,
+                  quiet, on_segment) -> list[dict[str, Any]]:
     sharding = runs_sharding(len(configs))
     if resume:
         carry, start, extras = _load(runner, run_dirs, configs)
@@ -174,8 +184,8 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
     if sharding is not None:
         carry = jax.device_put(carry, sharding)
     for run_dir, config in zip(run_dirs, configs, strict=True):
-        (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-    (root / MANIFEST).write_text(json.dumps({"runs": list(names)}, indent=2) + "\n")
+        write_atomic(run_dir / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
+    write_atomic(root / MANIFEST, json.dumps({"runs": list(names)}, indent=2) + "\n")
     if progress is None:
         progress = sys.stderr.isatty() and not quiet
     bar = Progress(base.total_steps, progress, start)
@@ -294,9 +304,9 @@ def _finish(runner, configs, run_dirs, host: Carry, timing) -> list[dict[str, An
                                                      [e["mean_return"] for e in evals])
         final["best_mean_return"] = max(e["mean_return"] for e in evals)
         final["device_mean_return"] = evals[-1]["mean_return"]
-        (run_dir / "eval.json").write_text(json.dumps(final, indent=2) + "\n")
+        write_atomic(run_dir / "eval.json", json.dumps(final, indent=2, allow_nan=False) + "\n")
         plot_runs([run_dir], run_dir / "rewards.png")
-        (run_dir / "timing.json").write_text(json.dumps({
+        write_atomic(run_dir / "timing.json", json.dumps({
             "runs_in_call": runs, "compile_seconds": timing["compile_seconds"],
             "segment_seconds": timing["segment_seconds"], "aggregate_steps_per_second": rate,
             "steps_per_second": rate / runs if rate else None,
