@@ -207,6 +207,10 @@ def _load_resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSp
                        env: gym.Env) -> ResumePoint:
     """Reads and checks the newest checkpoint and puts ``env`` where it was; changes no file."""
     step, path, header, older = _newest(run_dir)
+    if isinstance(header.get("extra"), dict) and "ondevice" in header["extra"]:
+        raise ValueError(
+            f"run_dir={str(run_dir)!r} was trained on the device; allowed: ddpg-jax train "
+            f"--on-device --resume {str(run_dir.parent)!r} (its batch's directory)")
     _same_run(header["config"], config, path)  # before the arrays: name the field, not a leaf
     try:
         tree, header = load_checkpoint(path, template(ts, spec))

@@ -149,6 +149,10 @@ def test_run_dirs_evaluate_in_gymnasium(tmp_path, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["returns"] == final["returns"]
     assert main(["plot", str(root / "seed3"), str(run), "--out", str(tmp_path / "p.png")]) == 0
+    capsys.readouterr()
+    # The host loop's --resume names the command that continues a batch.
+    assert main(["train", "--resume", str(run), "--total-steps", "600"]) == 2
+    assert "--on-device --resume" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("changes", [{"buffer": "prioritized"}, {"n_step": 3}],
