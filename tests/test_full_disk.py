@@ -55,6 +55,7 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
         return {k: npz[k] for k in npz.files if k != "__header__"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target, newest", [
     ("checkpoints/step-0000000600.npz", 300),  # mid-run, for comparison
     ("checkpoints/step-0000001000.npz", 900),

@@ -52,6 +52,7 @@ def test_an_array_value_trains_as_that_value_in_the_config():
                               direct.agent.actor_params["fc1"]["kernel"])
 
 
+@pytest.mark.slow
 def test_vmap_over_hyperparams_equals_separate_runs():
     inputs = _inputs(30)
     configs = [SMALL, SMALL.replace(actor_lr=1e-3, tau=0.05, noise_scale=0.05)]

@@ -56,6 +56,7 @@ def _batch(config, root, **kw):
     return train_runs(configs, root, names, quiet=True, **kw)
 
 
+@pytest.mark.slow
 def test_vmap_equals_a_loop_of_runs():
     cfg = TINY.replace(total_steps=300, log_every=1, checkpoint_every=0)
     many = train_many(cfg, seed_keys(SEEDS))
@@ -74,6 +75,7 @@ def test_vmap_equals_a_loop_of_runs():
         np.testing.assert_allclose(run.eval.returns, alone.eval.returns, rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_vmapped_learning_rates_equal_the_config_values():
     cfg = TINY.replace(total_steps=300, log_every=1, checkpoint_every=0)
     configs = [cfg.replace(actor_lr=lr, critic_lr=10 * lr) for lr in (1e-4, 3e-4)]
@@ -97,6 +99,7 @@ def test_network_init_is_the_host_loops():
     assert _leaves_equal(carry.train.agent, jax.jit(ts.init)(jax.random.PRNGKey(7)).agent)
 
 
+@pytest.mark.slow
 def test_chunked_equals_one_segment_and_resume_is_exact(tmp_path):
     whole = _batch(TINY.replace(checkpoint_every=0), tmp_path / "one")
     chunked = _batch(TINY, tmp_path / "chunked")
@@ -157,6 +160,7 @@ def test_run_dirs_evaluate_in_gymnasium(tmp_path, capsys):
 
 @pytest.mark.parametrize("changes", [{"buffer": "prioritized"}, {"n_step": 3}],
                          ids=["prioritized", "3-step"])
+@pytest.mark.slow
 def test_buffers_and_n_step(changes):
     cfg = TINY.replace(total_steps=300, checkpoint_every=0, **changes)
     out = train_many(cfg, seed_keys(SEEDS))
@@ -168,6 +172,7 @@ def test_buffers_and_n_step(changes):
         assert (np.asarray(out.state.buffer.max_priority) > 1).all()
 
 
+@pytest.mark.slow
 def test_sharded_runs_axis_in_subprocess():
     code = (
         "import jax, numpy as np\n"

@@ -96,6 +96,7 @@ def _same_files(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_two_runs_started_at_once_into_one_directory(env, alone, tmp_path):
     run_dir, go = tmp_path / "run", tmp_path / "go"
     procs = [_start(env, go, "--run-dir", run_dir, "--total-steps", TOTAL, *FLAGS) for _ in range(2)]
@@ -112,6 +113,7 @@ def test_two_runs_started_at_once_into_one_directory(env, alone, tmp_path):
     _same_files(alone, run_dir)
 
 
+@pytest.mark.slow
 def test_resume_or_overwrite_of_a_running_run_is_refused(env, alone, tmp_path):
     run_dir, go = tmp_path / "run", tmp_path / "go"
     train(CONFIG.replace(total_steps=300), run_dir, quiet=True, progress=False)
