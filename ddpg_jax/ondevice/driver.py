@@ -168,9 +168,9 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
                              progress, quiet, on_segment)
 
 
-def _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resume, progress,
-                  quiet, on_segment) -> list[dict[str, Any]]:
-    sharding = runs_sharding(len(configs))
+def _start(configs, runner, root, run_dirs, names, overwrite, resume, sharding):
+    """The batch's first carry (new runs, or their newest checkpoints), its step and the
+    episodes each run has finished; writes each ``config.json`` and the manifest."""
     if resume:
         carry, start, extras = _load(runner, run_dirs, configs)
         episodes = [e["episodes"] for e in extras]
@@ -186,6 +186,14 @@ def _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resum
     for run_dir, config in zip(run_dirs, configs, strict=True):
         write_atomic(run_dir / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
     write_atomic(root / MANIFEST, json.dumps({"runs": list(names)}, indent=2) + "\n")
+    return carry, start, episodes
+
+
+def _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resume, progress,
+                  quiet, on_segment) -> list[dict[str, Any]]:
+    sharding = runs_sharding(len(configs))
+    carry, start, episodes = _start(configs, runner, root, run_dirs, names, overwrite, resume,
+                                    sharding)
     if progress is None:
         progress = sys.stderr.isatty() and not quiet
     bar = Progress(base.total_steps, progress, start)
