@@ -19,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from ddpg_jax.replay.base import check_n_step, check_per
+from ddpg_jax.replay.base import FLOAT32_MAX, check_n_step, check_per
 
 NoiseKind = Literal["ou", "gaussian"]
 BufferKind = Literal["uniform", "prioritized"]
@@ -28,8 +28,6 @@ BufferKind = Literal["uniform", "prioritized"]
 # around in jax.random.PRNGKey), and floats enter float32 computations.
 INT32_MAX = 2**31 - 1
 UINT32_MAX = 2**32 - 1
-FLOAT32_MAX = 3.4028234663852886e38
-FLOAT32_TINY = 1.1754943508222875e-38  # float32's smallest normal number
 SEED_FIELDS = ("seed", "eval_seed")
 MAX_EVAL_EPISODES = 10_000
 

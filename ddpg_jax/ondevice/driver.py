@@ -56,11 +56,12 @@ MANIFEST = "ondevice.json"
 
 
 def _eval_record(ev, i: int) -> dict[str, float]:
-    """Run ``i``'s evaluation with ``evaluate.evaluate``'s fields (less ``returns``)."""
+    """Run ``i``'s evaluation with ``evaluation.evaluate``'s fields (less ``returns``), as
+    the host loop records them on Pendulum."""
     returns = np.asarray(ev.returns[i], np.float64)
     return {"mean_return": float(returns.mean()), "std_return": float(returns.std()),
-            "mean_steps": 200.0, "mean_abs_torque": float(np.mean(ev.abs_torque[i])),
-            "upright_share": float(np.mean(ev.upright[i]))}
+            "mean_length": 200.0, "pendulum_upright_share": float(np.mean(ev.upright[i])),
+            "pendulum_mean_abs_torque": float(np.mean(ev.abs_torque[i]))}
 
 
 def _carry_extra(host: Carry, i: int) -> dict[str, Any]:
