@@ -19,6 +19,7 @@ import traceback
 from ddpg_jax import __version__
 from ddpg_jax.cli.args import COMMANDS
 from ddpg_jax.cli.runs import _evaluate, _info, _parity, _plot
+from ddpg_jax.cli.sweep import _report, _sweep
 from ddpg_jax.cli.train import _train
 
 
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     command, rest = argv[0], argv[1:]
     handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "parity": _parity,
-                "info": _info}
+                "sweep": _sweep, "report": _report, "info": _info}
     if command not in handlers:
         print(f"ddpg-jax: unknown command {command!r}; allowed: {', '.join(handlers)}", file=sys.stderr)
         return 2

@@ -20,6 +20,8 @@ COMMANDS = {
     "evaluate": "evaluate a run's checkpoint deterministically (optionally render a video)",
     "plot": "plot the learning curves of one or more runs",
     "parity": "compare the JAX agent with the PyTorch reference, number for number",
+    "sweep": "run or continue a hyperparameter sweep from a sweep file (Optuna)",
+    "report": "write a Markdown report, with figures, of a sweep",
     "info": "print the versions of the packages, the devices JAX sees and the compilation cache",
 }
 

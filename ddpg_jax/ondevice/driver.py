@@ -136,7 +136,7 @@ def _load(runner, run_dirs: list[Path], configs: list[Config]) -> tuple[Carry, i
 
 def train_runs(configs: list[Config], root: str | Path, names: list[str], *, overwrite: bool = False,
                resume: bool = False, progress: bool | None = None, quiet: bool = False,
-               on_segment=None) -> list[dict[str, Any]]:
+               on_segment=None, manifest: bool = True) -> list[dict[str, Any]]:
     """Trains ``configs`` as one batch on the device and writes ``root/NAME`` per run.
 
     Args:
@@ -148,6 +148,8 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
       progress: show a progress bar (default: when stderr is a terminal).
       quiet: print nothing.
       on_segment: called with the env step after each segment (tests use it).
+      manifest: write ``root/ondevice.json`` (a sweep, whose batches share a root and are
+        never resumed as batches, leaves it out).
 
     Returns:
       Per run: ``eval.json``'s contents plus ``run_dir``.
@@ -166,10 +168,10 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
         for run_dir in run_dirs:
             locks.enter_context(lock_run_dir(run_dir, create=not resume))
         return _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resume,
-                             progress, quiet, on_segment)
+                             progress, quiet, on_segment, manifest)
 
 
-def _start(configs, runner, root, run_dirs, names, overwrite, resume, sharding):
+def _start(configs, runner, root, run_dirs, names, overwrite, resume, sharding, manifest):
     """The batch's first carry (new runs, or their newest checkpoints), its step and the
     episodes each run has finished; writes each ``config.json`` and the manifest."""
     if resume:
@@ -186,15 +188,16 @@ def _start(configs, runner, root, run_dirs, names, overwrite, resume, sharding):
         carry = jax.device_put(carry, sharding)
     for run_dir, config in zip(run_dirs, configs, strict=True):
         write_atomic(run_dir / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
-    write_atomic(root / MANIFEST, json.dumps({"runs": list(names)}, indent=2) + "\n")
+    if manifest:
+        write_atomic(root / MANIFEST, json.dumps({"runs": list(names)}, indent=2) + "\n")
     return carry, start, episodes
 
 
 def _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resume, progress,
-                  quiet, on_segment) -> list[dict[str, Any]]:
+                  quiet, on_segment, manifest) -> list[dict[str, Any]]:
     sharding = runs_sharding(len(configs))
     carry, start, episodes = _start(configs, runner, root, run_dirs, names, overwrite, resume,
-                                    sharding)
+                                    sharding, manifest)
     if progress is None:
         progress = sys.stderr.isatty() and not quiet
     bar = Progress(base.total_steps, progress, start)

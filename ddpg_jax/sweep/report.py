@@ -1,0 +1,240 @@
+"""``ddpg-jax report SWEEP_DIR``: a Markdown report of a sweep, with its figures.
+
+From the study (Optuna's storage) and the trials' run directories:
+
+- a table of every trial: its parameters, the metric's mean over seeds with a 95%
+  bootstrap confidence interval, the seeds and the status (a failed trial's error);
+- ``curves.png``: the evaluation curves of the best trials, the interquartile mean across
+  seeds with a 95% stratified-bootstrap band (Agarwal et al., 2021);
+- ``params.png``: each searched parameter against the metric (trial means with CIs);
+- per run of the best trial: final return, best evaluation, steps to -200 (Pendulum);
+- throughput: the sweep's aggregate env steps/s against the host-loop baseline measured
+  in the same sweep (``host_baseline_runs``), where it ran.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ddpg_jax.atomic import atomic_open, write_atomic
+from ddpg_jax.runlog import read_metrics
+from ddpg_jax.stats import first_step_at_or_above, iqm, iqm_curve_band
+from ddpg_jax.sweep.storage import open_storage
+from ddpg_jax.sweep.worker import trial_dir
+
+BEST_CURVES = 3
+
+
+def _study(sweep_dir: Path, url: str | None, study_name: str | None):
+    import optuna
+
+    info_path = sweep_dir / "sweep.json"
+    if not info_path.exists():
+        raise ValueError(f"{str(sweep_dir)!r} is not a sweep directory (no sweep.json); allowed: "
+                         "the --dir of a ddpg-jax sweep")
+    info = json.loads(info_path.read_text())
+    if url is None:
+        if "***" in info["storage"]:
+            raise ValueError("the sweep's storage needs a password; allowed: --storage URL with "
+                             "the password in $DDPG_JAX_STORAGE_PASSWORD")
+        url = info["storage"]
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna.load_study(study_name=study_name or info["study"], storage=open_storage(url)), info
+
+
+def _curves(sweep_dir: Path, number: int, seeds: list[int]):
+    """The evaluation curves of one trial's runs that are here: steps, [runs, points]."""
+    steps, rows = None, []
+    for seed in seeds:
+        run = trial_dir(sweep_dir, number) / f"seed{seed}"
+        if not (run / "metrics.jsonl").exists():
+            continue
+        evals = [r for r in read_metrics(run) if r["kind"] == "eval"]
+        s = [e["step"] for e in evals]
+        if steps is None:
+            steps = s
+        if s == steps:
+            rows.append([e["mean_return"] for e in evals])
+    return steps, np.array(rows, np.float64)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: str | None = None,
+                 study_name: str | None = None) -> Path:
+    """Writes ``OUT/README.md``, ``OUT/curves.png`` and ``OUT/params.png`` (default
+    ``OUT``: ``SWEEP_DIR/report``); returns the Markdown file's path."""
+    from optuna.trial import TrialState
+
+    sweep_dir = Path(sweep_dir)
+    out = Path(out) if out is not None else sweep_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    study, info = _study(sweep_dir, url, study_name)
+    spec = study.user_attrs.get("ddpg_jax_spec", {})
+    maximize = spec.get("direction", "maximize") == "maximize"
+    trials = study.get_trials(deepcopy=False)
+    names = [p["name"] for p in spec.get("space", [])]
+    complete = sorted((t for t in trials if t.state == TrialState.COMPLETE),
+                      key=lambda t: -t.value if maximize else t.value)
+    failed = [t for t in trials if t.state == TrialState.FAIL]
+    metric = spec.get("metric", "final_return")
+
+    lines = [f"# Sweep `{study.study_name}`", "",
+             f"Sweep file `{info.get('sweep_file')}`; storage `{info.get('storage')}`. "
+             f"{spec.get('sampler', '?')} search, {len(trials)} trials x {len(spec.get('seeds', []))} "
+             f"seeds ({spec.get('seeds')}), {spec.get('total_steps')} env steps per run; metric "
+             f"`{metric}` ({'higher' if maximize else 'lower'} is better): "
+             + ("the final policy's return in Gymnasium (eval.json)" if metric == "final_return"
+                else "the area under the evaluation curve per step (its mean return)") + ".", "",
+             f"{len(complete)} complete, {len(failed)} failed, "
+             f"{len(trials) - len(complete) - len(failed)} not finished.", ""]
+    if spec.get("base"):
+        lines += ["Base config (the defaults otherwise): "
+                  + ", ".join(f"`{k} = {v}`" for k, v in spec["base"].items()) + ".", ""]
+    lines += _throughput(study.user_attrs.get("host_baseline"), trials)
+    if complete:
+        best = complete[0]
+        lines += ["## Best trial", "",
+                  f"Trial {best.number}: {metric} {best.value:.2f} "
+                  f"[{best.user_attrs['ci95'][0]:.2f}, {best.user_attrs['ci95'][1]:.2f}] with "
+                  + ", ".join(f"`{k} = {_fmt(v)}`" for k, v in best.params.items()) + ".", ""]
+        lines += _runs_table(sweep_dir, best)
+        _plot_curves(sweep_dir, complete[:BEST_CURVES], out / "curves.png")
+        lines += ["## Learning curves of the best trials", "",
+                  "Interquartile mean across seeds of the deterministic evaluation, with the "
+                  "95% stratified-bootstrap band (Agarwal et al., 2021).", "",
+                  "![learning curves](curves.png)", ""]
+        if names:
+            _plot_params(complete, names, spec, out / "params.png", metric)
+            lines += ["## Each parameter against the metric", "",
+                      "Each point is a trial: its mean over seeds, with its 95% bootstrap CI.", "",
+                      "![parameters](params.png)", ""]
+    lines += ["## All trials", "", "Sorted by the metric; CI: 95% percentile bootstrap over seeds.", "",
+              "| trial | " + " | ".join(names) + f" | {metric} | 95% CI | seeds | status |",
+              "|---:|" + "---:|" * len(names) + "---:|---|---|---|"]
+    for t in complete + failed + [t for t in trials if t not in complete and t not in failed]:
+        params = " | ".join(_fmt(t.params.get(n, "")) for n in names)
+        if t.state == TrialState.COMPLETE:
+            lo, hi = t.user_attrs["ci95"]
+            value, ci, status = f"{t.value:.2f}", f"[{lo:.2f}, {hi:.2f}]", "complete"
+        else:
+            value, ci = "", ""
+            status = t.state.name.lower()
+            if t.user_attrs.get("error"):
+                status += ": " + t.user_attrs["error"].replace("|", "\\|")[:120]
+        lines.append(f"| {t.number} | {params} | {value} | {ci} | {len(t.user_attrs.get('seeds', []))} | {status} |")
+    lines.append("")
+    path = out / "README.md"
+    write_atomic(path, "\n".join(lines))
+    return path
+
+
+def _throughput(baseline: dict | None, trials) -> list[str]:
+    batches = {}
+    for t in trials:
+        b = t.user_attrs.get("batch")
+        if b:
+            batches[b["id"]] = b
+    if not batches:
+        return []
+    steps = sum(b["env_steps"] for b in batches.values())
+    seconds = sum(b["seconds"] for b in batches.values())
+    loops = sorted({b["loop"] for b in batches.values()})
+    lines = ["## Throughput", "",
+             f"{len(batches)} batches ({', '.join(loops)} loop), {steps} env steps in "
+             f"{seconds:.0f} s of training (compile and the final Gymnasium evaluations "
+             f"included): **{steps / seconds:.0f} env steps/s** in all."]
+    if baseline:
+        ratio = (steps / seconds) / baseline["aggregate_steps_per_second"]
+        lines += [f"The host loop, one process per run ({baseline['runs']} runs of trial "
+                  f"{baseline['trial']}, {baseline['processes_at_once']} processes at a time), "
+                  f"measured in the same sweep: {baseline['aggregate_steps_per_second']:.0f} env "
+                  f"steps/s in all, so the batched sweep ran **{ratio:.2f}x** as fast."]
+    return lines + [""]
+
+
+def _runs_table(sweep_dir: Path, trial) -> list[str]:
+    rows = ["| seed | final return | best evaluation | steps to -200 |", "|---:|---:|---:|---:|"]
+    finals = []
+    for seed, final in zip(trial.user_attrs.get("seeds", []), trial.user_attrs.get("per_seed", []), strict=False):
+        run = trial_dir(sweep_dir, trial.number) / f"seed{seed}"
+        best, to200 = "", ""
+        if (run / "metrics.jsonl").exists():
+            evals = [r for r in read_metrics(run) if r["kind"] == "eval"]
+            best = f"{max(e['mean_return'] for e in evals):.1f}"
+            first = first_step_at_or_above([e["step"] for e in evals], [e["mean_return"] for e in evals], -200.0)
+            to200 = "never" if first is None else str(first)
+        finals.append(final)
+        rows.append(f"| {seed} | {final:.1f} | {best} | {to200} |")
+    return ["Its runs (the metric per seed; steps to -200: the first evaluation at or above "
+            f"-200). IQM of the metric: {iqm(finals):.2f}.", "", *rows, ""]
+
+
+def _plot_curves(sweep_dir: Path, trials, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for t in trials:
+        steps, curves = _curves(sweep_dir, t.number, t.user_attrs.get("seeds", []))
+        if steps is None or not len(curves):
+            continue
+        mid, lo, hi = iqm_curve_band(curves)
+        label = f"trial {t.number} ({t.value:.1f}): " + ", ".join(f"{k}={_fmt(v)}" for k, v in t.params.items())
+        ax.plot(steps, mid, label=label[:90])
+        ax.fill_between(steps, lo, hi, alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("evaluation return (IQM across seeds)")
+    ax.set_title("Best trials: IQM with 95% stratified-bootstrap band")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    with atomic_open(path) as f:
+        fig.savefig(f, format="png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_params(trials, names: list[str], spec: dict, path: Path, metric: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = {p["name"]: p["kind"] for p in spec.get("space", [])}
+    cols = min(4, len(names))
+    rows = math.ceil(len(names) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.8 * rows), squeeze=False)
+    y = np.array([t.value for t in trials])
+    err = np.array([[t.value - t.user_attrs["ci95"][0], t.user_attrs["ci95"][1] - t.value] for t in trials]).T
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        values = [t.params.get(name) for t in trials]
+        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+        if numeric:
+            x = np.array(values, np.float64)
+        else:
+            labels = sorted({str(v) for v in values})
+            x = np.array([labels.index(str(v)) for v in values], np.float64)
+            ax.set_xticks(range(len(labels)), labels)
+        ax.errorbar(x, y, yerr=err, fmt="o", ms=4, alpha=0.7, capsize=2)
+        if numeric and (kinds.get(name) == "log_uniform" or (x.min() > 0 and x.max() / x.min() >= 10)):
+            ax.set_xscale("log")
+        ax.set_xlabel(name)
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(names):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    with atomic_open(path) as f:
+        fig.savefig(f, format="png", dpi=100)
+    plt.close(fig)

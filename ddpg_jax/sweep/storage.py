@@ -1,0 +1,286 @@
+"""Where a sweep's study lives, and how its trials are claimed exactly once.
+
+The storage is Optuna's (an SQLAlchemy URL): by default an SQLite file in the sweep's
+directory, or a PostgreSQL server that any number of machines' workers share. A URL never
+carries its password: it comes from ``DDPG_JAX_STORAGE_PASSWORD`` or a file
+(``--storage-password-file``), and every URL this module prints or stores is
+``redact``-ed, so the password appears in no log, report, run directory or process title.
+
+Claims. Optuna's own hand-out of waiting trials reads, then writes: two workers can read
+the same waiting trial, and on SQLite both can then take it. So each trial is claimed in
+a table of our own in the same database, ``ddpg_jax_claims``, whose primary key is (study,
+trial number): the INSERT of a claim succeeds for exactly one worker. A worker renews its
+claims' heartbeat every few seconds; a claim whose worker is gone (same host and its
+process has ended, or no heartbeat for ``STALE_SECONDS``) is taken over with a
+compare-and-swap UPDATE on its attempt counter, again by exactly one worker.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+PASSWORD_ENV = "DDPG_JAX_STORAGE_PASSWORD"
+STALE_SECONDS = 120.0
+HEARTBEAT_SECONDS = 10.0
+DEFAULT_DB = "study.db"
+
+
+class StorageError(ValueError):
+    """A storage URL that is malformed, carries a password, or cannot be reached."""
+
+
+def default_url(sweep_dir: str | Path) -> str:
+    return f"sqlite:///{Path(sweep_dir).resolve() / DEFAULT_DB}"
+
+
+def redact(url: str) -> str:
+    """``url`` with any password replaced by ``***``."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # not a URL at all: show only its scheme
+        return url.split("://", 1)[0] + "://…"
+
+
+def resolve_url(url: str | None, sweep_dir: str | Path, password_file: str | Path | None = None) -> str:
+    """The full URL to connect with: ``url`` (default: SQLite in ``sweep_dir``) with the
+    password from ``password_file`` or ``$DDPG_JAX_STORAGE_PASSWORD`` filled in.
+
+    Raises:
+      StorageError: a malformed URL, or one with a password written into it.
+    """
+    from sqlalchemy.engine import make_url
+
+    if url is None:
+        return default_url(sweep_dir)
+    try:
+        parsed = make_url(url)
+    except Exception:
+        raise StorageError(f"--storage {redact(url)!r} is not a storage URL; allowed: e.g. "
+                           "sqlite:///sweep.db or postgresql://USER@HOST/DB") from None
+    if parsed.password is not None:
+        raise StorageError(
+            f"--storage {redact(url)!r} has a password in it, which would show in the process "
+            f"list and logs; allowed: a URL without it, the password in ${PASSWORD_ENV} or in "
+            "--storage-password-file")
+    password = None
+    if password_file is not None:
+        try:
+            password = Path(password_file).read_text(encoding="utf-8").strip()
+        except OSError as e:
+            raise StorageError(f"--storage-password-file {str(password_file)!r} cannot be read: "
+                               f"{e.strerror or e}") from None
+    elif os.environ.get(PASSWORD_ENV):
+        password = os.environ[PASSWORD_ENV]
+    if password:
+        parsed = parsed.set(password=password)
+    if parsed.drivername == "postgresql":
+        parsed = parsed.set(drivername=_postgres_driver())
+    return parsed.render_as_string(hide_password=False)
+
+
+def _postgres_driver() -> str:
+    """``postgresql+psycopg2`` where only psycopg2 is installed: SQLAlchemy 2.1 takes a
+    bare ``postgresql://`` to mean psycopg 3, the ``postgres`` extra installs psycopg2."""
+    import importlib.util
+
+    if importlib.util.find_spec("psycopg") is None and importlib.util.find_spec("psycopg2") is not None:
+        return "postgresql+psycopg2"
+    return "postgresql"
+
+
+def _where(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    u = make_url(url)
+    if u.get_backend_name() == "sqlite":
+        return f"the SQLite file {u.database!r}"
+    return f"{u.get_backend_name()} server {u.host or 'localhost'}:{u.port or 'default port'}"
+
+
+def open_storage(url: str, attempts: int = 5):
+    """Optuna's RDB storage on ``url``, with our claims table created beside its tables.
+
+    Raises:
+      StorageError: it cannot be reached (one line naming the host, never the password).
+    """
+    import optuna
+    import sqlalchemy
+
+    kwargs: dict[str, Any] = {}
+    if url.startswith("sqlite"):
+        kwargs = {"connect_args": {"timeout": 60}}
+    else:
+        kwargs = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 10}}
+    last = ""
+    for attempt in range(attempts):  # workers starting together race to create the tables
+        try:
+            storage = optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+            _CLAIMS.metadata.create_all(storage.engine, checkfirst=True)
+            return storage
+        except sqlalchemy.exc.DBAPIError as e:
+            last = _reason(e, url)
+            if not _a_race(last):
+                raise StorageError(f"cannot reach the sweep storage at {_where(url)}: {last}") from None
+        except sqlalchemy.exc.ArgumentError as e:
+            raise StorageError(f"--storage {redact(url)!r} is not usable: {e}") from None
+        except ImportError:
+            raise StorageError(f"--storage {redact(url)!r} needs a database driver that is not "
+                               'installed; allowed: pip install "ddpg_jax[postgres]" (psycopg2) '
+                               "for PostgreSQL") from None
+        time.sleep(0.2 * (attempt + 1))
+    raise StorageError(f"cannot set up the sweep storage at {_where(url)}: {last}")
+
+
+def _reason(e, url: str) -> str:
+    """The driver's first line, with the URL's password (if it echoes it) masked."""
+    from sqlalchemy.engine import make_url
+
+    text = str(getattr(e, "orig", None) or e).strip()
+    reason = text.splitlines()[0] if text else type(e).__name__
+    password = make_url(url).password
+    return reason.replace(password, "***") if password else reason
+
+
+def _a_race(reason: str) -> bool:
+    """Errors of two workers creating the same tables at once, or of a busy SQLite file."""
+    return any(k in reason.lower() for k in ("already exists", "duplicate", "unique", "locked"))
+
+
+class _ClaimsTable:
+    def __init__(self):
+        import sqlalchemy as sa
+
+        self.metadata = sa.MetaData()
+        self.table = sa.Table(
+            "ddpg_jax_claims", self.metadata,
+            sa.Column("study", sa.String(512), primary_key=True),
+            sa.Column("trial", sa.Integer, primary_key=True),
+            sa.Column("worker", sa.String(128), nullable=False),
+            sa.Column("host", sa.String(256), nullable=False),
+            sa.Column("pid", sa.Integer, nullable=False),
+            sa.Column("heartbeat", sa.Float, nullable=False),
+            sa.Column("attempt", sa.Integer, nullable=False),
+            sa.Column("done", sa.Boolean, nullable=False),
+        )
+
+
+class _Lazy:
+    """The claims table, built on first use (sqlalchemy is imported only by sweeps)."""
+
+    def __getattr__(self, name):
+        table = _ClaimsTable()
+        globals()["_CLAIMS"] = table
+        return getattr(table, name)
+
+
+_CLAIMS: Any = _Lazy()
+
+
+class Claims:
+    """This worker's claims on the trials of one study."""
+
+    def __init__(self, storage, study: str, stale_seconds: float = STALE_SECONDS):
+        self.engine = storage.engine
+        self.study = study
+        self.stale_seconds = stale_seconds
+        self.worker = uuid.uuid4().hex
+        self.host = socket.gethostname()
+        self.pid = os.getpid()
+        self.mine: dict[int, int] = {}  # trial number -> attempt
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _row(self, trial: int, attempt: int) -> dict[str, Any]:
+        return {"study": self.study, "trial": trial, "worker": self.worker, "host": self.host,
+                "pid": self.pid, "heartbeat": time.time(), "attempt": attempt, "done": False}
+
+    def claim_new(self, trial: int) -> bool:
+        """Claims an unclaimed trial: True for exactly one worker."""
+        import sqlalchemy as sa
+
+        try:
+            with self.engine.begin() as conn:
+                conn.execute(sa.insert(_CLAIMS.table).values(**self._row(trial, 0)))
+        except sa.exc.IntegrityError:
+            return False
+        except sa.exc.OperationalError:  # e.g. SQLite busy past its timeout: try it later
+            return False
+        self.mine[trial] = 0
+        return True
+
+    def take_over(self, trial: int) -> bool:
+        """Takes a claimed, unfinished trial whose worker is gone: True for exactly one."""
+        import sqlalchemy as sa
+
+        t = _CLAIMS.table
+        with self.engine.begin() as conn:
+            row = conn.execute(sa.select(t).where(t.c.study == self.study, t.c.trial == trial)).first()
+        if row is None or row.done or not self._gone(row):
+            return False
+        new = self._row(trial, row.attempt + 1)
+        try:
+            with self.engine.begin() as conn:
+                changed = conn.execute(sa.update(t).where(
+                    t.c.study == self.study, t.c.trial == trial, t.c.attempt == row.attempt,
+                    t.c.done.is_(False)).values(**new)).rowcount
+        except sa.exc.OperationalError:
+            return False
+        if changed == 1:
+            self.mine[trial] = new["attempt"]
+            return True
+        return False
+
+    def _gone(self, row) -> bool:
+        if row.host == self.host and row.pid != self.pid and not _alive(row.pid):
+            return True
+        return time.time() - row.heartbeat > self.stale_seconds
+
+    def finish(self, trial: int) -> None:
+        import sqlalchemy as sa
+
+        t = _CLAIMS.table
+        with self.engine.begin() as conn:
+            conn.execute(sa.update(t).where(t.c.study == self.study, t.c.trial == trial,
+                                            t.c.worker == self.worker).values(done=True))
+        self.mine.pop(trial, None)
+
+    def beat(self) -> None:
+        import sqlalchemy as sa
+
+        t = _CLAIMS.table
+        if not self.mine:
+            return
+        with contextlib.suppress(sa.exc.SQLAlchemyError), self.engine.begin() as conn:
+            conn.execute(sa.update(t).where(t.c.study == self.study, t.c.worker == self.worker,
+                                            t.c.trial.in_(list(self.mine))).values(heartbeat=time.time()))
+
+    def __enter__(self) -> Claims:
+        def loop():
+            while not self._stop.wait(HEARTBEAT_SECONDS):
+                self.beat()
+
+        self._thread = threading.Thread(target=loop, name="sweep-heartbeat", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

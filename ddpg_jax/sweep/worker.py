@@ -1,0 +1,407 @@
+"""A sweep worker: claims trials, trains them in batches, tells Optuna the results.
+
+``run_sweep(spec, sweep_dir, url)`` opens (or creates, with every trial enqueued once)
+the study and works until no trial is left: it claims up to ``batch_trials`` trials
+(``storage.Claims``), lets the sampler fill in their parameters, groups them by their
+structural fields, trains each group's trials x seeds as one batch of the on-device loop
+where the environment has a JAX version (the host loop, one run after another,
+otherwise), and tells each trial its metric (mean over seeds). Each run is an ordinary
+run directory, ``SWEEP_DIR/trials/trial-NNNN/seedS``; each trial's summary is
+``trial.json`` beside them.
+
+A batch that raises is retried one trial at a time, so that one bad trial (a diverged
+run, say) fails alone, recorded as failed with its error. Stopped (Ctrl-C, a crash, a
+killed machine), a worker leaves its claims unfinished; the next worker takes them over
+and trains those trials again from the start. Finished trials are never run again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ddpg_jax.atomic import write_atomic
+from ddpg_jax.config import Config
+from ddpg_jax.console import TrainingInterrupted
+from ddpg_jax.runlog import read_metrics
+from ddpg_jax.stats import bootstrap_ci
+from ddpg_jax.sweep.spec import Param, SweepSpec
+from ddpg_jax.sweep.storage import Claims, open_storage, redact
+
+TRIALS_DIR = "trials"
+BASELINE_TRIAL = -1  # the claim of the host-loop baseline, taken by one worker
+POLL_SECONDS = 5.0
+
+
+def trial_dir(sweep_dir: Path, number: int) -> Path:
+    return Path(sweep_dir) / TRIALS_DIR / f"trial-{number:04d}"
+
+
+def _write_summary(sweep_dir: Path, summary: dict[str, Any]) -> None:
+    directory = trial_dir(sweep_dir, summary["number"])
+    directory.mkdir(parents=True, exist_ok=True)  # a trial that failed early has none yet
+    write_atomic(directory / "trial.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+
+
+def fingerprint(spec: SweepSpec) -> dict[str, Any]:
+    """What must match for a study to be continued by this sweep file."""
+    return {"base": spec.base, "space": [dataclasses.asdict(p) for p in spec.space],
+            "sampler": spec.sampler, "trials": spec.trials, "seeds": list(spec.seeds),
+            "total_steps": spec.total_steps, "metric": spec.metric, "direction": spec.direction,
+            "loop": spec.loop}
+
+
+def _sampler(spec: SweepSpec):
+    import optuna
+
+    if spec.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=spec.sampler_seed)
+    return optuna.samplers.RandomSampler(seed=spec.sampler_seed)  # grid: every value is fixed
+
+
+def open_study(spec: SweepSpec, storage, name: str, wait_seconds: float = 120.0):
+    """The study ``name``: created with all its trials enqueued by exactly one worker,
+    loaded by the others (who wait for the enqueueing to finish).
+
+    Raises:
+      ValueError: the study exists but was made from a different sweep file.
+    """
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        study = optuna.create_study(storage=storage, study_name=name, direction=spec.direction,
+                                    sampler=_sampler(spec))
+        study.set_user_attr("ddpg_jax_spec", fingerprint(spec))
+        for point in (spec.grid() if spec.sampler == "grid" else [{}] * spec.trials):
+            study.enqueue_trial(point)
+        study.set_user_attr("ddpg_jax_enqueued", spec.trials)
+        return study
+    except optuna.exceptions.DuplicatedStudyError:
+        pass
+    study = optuna.load_study(study_name=name, storage=storage, sampler=_sampler(spec))
+    deadline = time.monotonic() + wait_seconds
+    while "ddpg_jax_enqueued" not in study.user_attrs:
+        if time.monotonic() > deadline:
+            raise ValueError(f"study {name!r} exists but its trials were never enqueued (the "
+                             "worker that created it stopped first); allowed: --study NEW_NAME")
+        time.sleep(0.5)
+    theirs = study.user_attrs.get("ddpg_jax_spec")
+    if theirs != json.loads(json.dumps(fingerprint(spec))):
+        differ = [k for k in fingerprint(spec) if (theirs or {}).get(k) != json.loads(json.dumps(fingerprint(spec)))[k]]
+        raise ValueError(f"study {name!r} was made from another sweep file (it differs in "
+                         f"{', '.join(differ) or 'its origin'}); allowed: the same sweep file, "
+                         "or --study NEW_NAME for a new study")
+    return study
+
+
+def _suggest(trial, p: Param) -> Any:
+    integer = isinstance(getattr(Config(), p.name), int) and not isinstance(getattr(Config(), p.name), bool)
+    if p.kind in ("grid", "choice"):
+        return trial.suggest_categorical(p.name, list(p.values))
+    if integer:
+        return trial.suggest_int(p.name, math.ceil(p.low), math.floor(p.high), log=p.kind == "log_uniform")
+    return trial.suggest_float(p.name, p.low, p.high, log=p.kind == "log_uniform")
+
+
+class Worker:
+    """One process working on a study (``run_sweep`` is the entry point)."""
+
+    def __init__(self, spec: SweepSpec, sweep_dir: Path, study, claims: Claims, *,
+                 progress: bool | None, quiet: bool):
+        self.spec, self.sweep_dir, self.study, self.claims = spec, sweep_dir, study, claims
+        self.progress, self.quiet = progress, quiet
+        self.steps, self.seconds = 0, 0.0
+
+    def log(self, text: str) -> None:
+        if not self.quiet:
+            print(f"sweep {self.study.study_name}: {text}", file=sys.stderr, flush=True)
+
+    # -- claiming --------------------------------------------------------------------
+    def claim(self, k: int) -> list:
+        """Up to ``k`` trials, each claimed by this worker alone, as optuna Trials."""
+        import optuna
+        from optuna.trial import TrialState
+
+        storage = self.study._storage
+        taken = []
+        for frozen in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING, TrialState.RUNNING)):
+            if len(taken) == k:
+                break
+            fresh = frozen.state == TrialState.WAITING
+            if not (self.claims.claim_new(frozen.number) if fresh else self.claims.take_over(frozen.number)):
+                continue
+            if fresh:
+                storage.set_trial_state_values(frozen._trial_id, state=TrialState.RUNNING)
+            taken.append(optuna.trial.Trial(self.study, frozen._trial_id))
+        return taken
+
+    def unfinished(self) -> int:
+        from optuna.trial import TrialState
+
+        return len(self.study.get_trials(deepcopy=False, states=(TrialState.WAITING, TrialState.RUNNING)))
+
+    # -- training ----------------------------------------------------------------------
+    def run(self) -> None:
+        while True:
+            trials = self.claim(self.spec.batch_trials)
+            if not trials:
+                if not self.unfinished():
+                    break
+                time.sleep(POLL_SECONDS)  # others' trials: wait, and take them over if they stop
+                continue
+            for group in self.groups(trials):
+                self.train_group(group)
+                self.report_progress()
+        self.baseline()
+
+    def groups(self, trials) -> list[list[tuple[Any, dict]]]:
+        """The claimed trials with their parameters, grouped by the fields one on-device
+        batch must share (everything but the seed and the float hyperparameters)."""
+        from ddpg_jax.ondevice.batch import HYPER_FIELDS
+
+        by_key: dict[str, list] = {}
+        for trial in trials:
+            params = {p.name: _suggest(trial, p) for p in self.spec.space}
+            trial.set_user_attr("seeds", list(self.spec.seeds))
+            config = self.spec.config(params, self.spec.seeds[0]).to_dict()
+            key = json.dumps({k: v for k, v in config.items() if k not in ("seed", *HYPER_FIELDS)},
+                             sort_keys=True)
+            by_key.setdefault(key, []).append((trial, params))
+        return list(by_key.values())
+
+    def train_group(self, group) -> None:
+        try:
+            self.train_batch(group)
+        except TrainingInterrupted:
+            raise
+        except Exception as e:  # noqa: BLE001 - recorded on the trials, the sweep goes on
+            if len(group) == 1:
+                self.fail(group[0][0], e)
+                return
+            self.log(f"a batch of {len(group)} trials failed ({_one_line(e)}); retrying them one by one")
+            for item in group:
+                try:
+                    self.train_batch([item])
+                except TrainingInterrupted:
+                    raise
+                except Exception as e1:  # noqa: BLE001
+                    self.fail(item[0], e1)
+
+    def train_batch(self, group) -> None:
+        spec = self.spec
+        configs, names = [], []
+        for trial, params in group:
+            for seed in spec.seeds:
+                configs.append(spec.config(params, seed))
+                names.append(f"trial-{trial.number:04d}/seed{seed}")
+        root = self.sweep_dir / TRIALS_DIR
+        loop = spec.loop if spec.loop != "auto" else "device" if _on_device(configs[0]) else "host"
+        self.log(f"training trials {', '.join(str(t.number) for t, _ in group)} "
+                 f"({len(configs)} runs, {loop} loop)")
+        t0 = time.perf_counter()
+        if loop == "device":
+            from ddpg_jax.ondevice.driver import train_runs
+
+            results = train_runs(configs, root, names, overwrite=True, quiet=True,
+                                 progress=self.progress, manifest=False)
+        else:
+            from ddpg_jax.loop import train
+
+            results = [train(c, root / n, overwrite=True, quiet=True, progress=self.progress)
+                       for c, n in zip(configs, names, strict=True)]
+        seconds = time.perf_counter() - t0
+        self.steps += len(configs) * spec.total_steps
+        self.seconds += seconds
+        batch = {"id": uuid.uuid4().hex[:12], "loop": loop, "runs": len(configs),
+                 "env_steps": len(configs) * spec.total_steps, "seconds": seconds}
+        per_run = iter(results)
+        for trial, params in group:
+            values = []
+            for seed in spec.seeds:
+                result = next(per_run)
+                values.append(_metric(spec.metric, result, root / f"trial-{trial.number:04d}/seed{seed}"))
+            self.tell(trial, params, values, batch)
+
+    def tell(self, trial, params: dict, values: list[float], batch: dict) -> None:
+        mean = float(np.mean(values))
+        lo, hi = bootstrap_ci(values)
+        summary = {"number": trial.number, "status": "complete", "params": params,
+                   "seeds": list(self.spec.seeds), "metric": self.spec.metric,
+                   "per_seed": values, "mean": mean, "std": float(np.std(values)),
+                   "ci95": [lo, hi], "batch": batch}
+        _write_summary(self.sweep_dir, summary)
+        for key in ("per_seed", "std", "ci95", "batch"):
+            trial.set_user_attr(key, summary[key])
+        self.study.tell(trial, mean)
+        self.claims.finish(trial.number)
+
+    def fail(self, trial, error: Exception) -> None:
+        from optuna.trial import TrialState
+
+        message = _one_line(error)
+        self.log(f"trial {trial.number} failed: {message}")
+        summary = {"number": trial.number, "status": "failed", "params": trial.params,
+                   "seeds": list(self.spec.seeds), "error": message}
+        _write_summary(self.sweep_dir, summary)
+        trial.set_user_attr("error", message)
+        self.study.tell(trial, state=TrialState.FAIL)
+        self.claims.finish(trial.number)
+
+    def report_progress(self) -> None:
+        from optuna.trial import TrialState
+
+        trials = self.study.get_trials(deepcopy=False)
+        done = sum(t.state == TrialState.COMPLETE for t in trials)
+        failed = sum(t.state == TrialState.FAIL for t in trials)
+        best = ""
+        if done:
+            b = self.study.best_trial
+            best = f", best {b.value:.1f} (trial {b.number})"
+        rate = self.steps / self.seconds if self.seconds else 0.0
+        self.log(f"{done + failed}/{len(trials)} trials done ({failed} failed){best}, "
+                 f"{rate:.0f} env steps/s")
+
+    # -- the host-loop baseline ------------------------------------------------------------
+    def baseline(self) -> None:
+        """``host_baseline_runs`` host-loop processes (one per run, as many at once as
+        there are CPUs) on the first completed trial's configs: the sweep's speed-up."""
+        n = self.spec.host_baseline_runs
+        if not n or "host_baseline" in self.study.user_attrs:
+            return
+        if not self.claims.claim_new(BASELINE_TRIAL):
+            return
+        from optuna.trial import TrialState
+
+        done = [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))]
+        if not done:
+            return
+        first = min(done, key=lambda t: t.number)
+        root = self.sweep_dir / "host_baseline"
+        configs = [trial_dir(self.sweep_dir, first.number) / f"seed{s}" / "config.json"
+                   for s in self.spec.seeds]
+        configs = (configs * n)[:n]
+        parallel = max(1, min(n, os.cpu_count() or 1))
+        self.log(f"host-loop baseline: {n} runs, {parallel} processes at a time")
+        t0 = time.perf_counter()
+        running: list[subprocess.Popen] = []
+        for i, config in enumerate(configs):
+            while len(running) >= parallel:
+                running.pop(0).wait()
+            running.append(subprocess.Popen(
+                [sys.executable, "-m", "ddpg_jax.cli", "train", "--config", str(config), "--run-dir",
+                 str(root / f"run{i}"), "--overwrite", "--no-progress"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        codes = [p.wait() for p in running]
+        seconds = time.perf_counter() - t0
+        if any(codes):
+            self.log(f"host-loop baseline failed (exit status {codes}); no speed-up recorded")
+            return
+        steps = n * self.spec.total_steps
+        record = {"runs": n, "processes_at_once": parallel, "env_steps": steps, "seconds": seconds,
+                  "aggregate_steps_per_second": steps / seconds, "trial": first.number,
+                  "sweep_aggregate_steps_per_second": self.steps / self.seconds if self.seconds else None}
+        self.study.set_user_attr("host_baseline", record)
+        write_atomic(self.sweep_dir / "host_baseline.json", json.dumps(record, indent=2) + "\n")
+        self.log(f"host loop: {record['aggregate_steps_per_second']:.0f} env steps/s in all")
+        self.claims.finish(BASELINE_TRIAL)
+
+
+def _on_device(config: Config) -> bool:
+    from ddpg_jax.ondevice.scan import check_env
+
+    try:
+        check_env(config.env_id)
+    except ValueError:
+        return False
+    return True
+
+
+def _metric(metric: str, result: dict[str, Any], run_dir: Path) -> float:
+    """``final_return``: the final policy's Gymnasium evaluation (eval.json); ``auc``: the
+    area under the evaluation curve over the run, per step (the mean return)."""
+    if metric == "final_return":
+        return float(result["mean_return"])
+    evals = [r for r in read_metrics(run_dir) if r["kind"] == "eval"]
+    steps = np.array([e["step"] for e in evals], np.float64)
+    returns = np.array([e["mean_return"] for e in evals], np.float64)
+    if len(steps) < 2:
+        return float(returns.mean())
+    return float(np.trapezoid(returns, steps) / (steps[-1] - steps[0]))
+
+
+def _one_line(e: Exception) -> str:
+    text = str(e).splitlines()[0] if str(e) else ""
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: str | None = None,
+              workers: int = 1, progress: bool | None = None, quiet: bool = False,
+              stale_seconds: float | None = None) -> dict[str, Any]:
+    """Works on the sweep until every trial has finished (here or in other workers).
+
+    ``workers > 1`` starts that many more worker processes on the same storage (the
+    password, if any, goes to them in the environment, never on their command line).
+
+    Returns:
+      ``{"study", "storage", "complete", "failed", "best"}``.
+    """
+    from optuna.trial import TrialState
+
+    sweep_dir = Path(sweep_dir)
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    name = study_name or spec.name
+    storage = open_storage(url)
+    study = open_study(spec, storage, name)
+    write_atomic(sweep_dir / "sweep.json", json.dumps(
+        {"study": name, "storage": redact(url), "sweep_file": spec.path}, indent=2) + "\n")
+    children = _spawn(workers - 1, spec, sweep_dir, url, name, stale_seconds)
+    kwargs = {} if stale_seconds is None else {"stale_seconds": stale_seconds}
+    try:
+        with Claims(storage, name, **kwargs) as claims:
+            Worker(spec, sweep_dir, study, claims, progress=progress, quiet=quiet).run()
+    finally:
+        codes = [c.wait() for c in children]
+    if any(codes):
+        raise RuntimeError(f"{sum(bool(c) for c in codes)} of the {len(children)} other workers "
+                           f"failed (exit status {codes})")
+    trials = study.get_trials(deepcopy=False)
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    best = None
+    if complete:
+        b = study.best_trial
+        best = {"number": b.number, "value": b.value, "params": b.params}
+    return {"study": name, "storage": redact(url), "complete": len(complete),
+            "failed": sum(t.state == TrialState.FAIL for t in trials), "best": best}
+
+
+def _spawn(n: int, spec: SweepSpec, sweep_dir: Path, url: str, name: str,
+           stale_seconds: float | None) -> list[subprocess.Popen]:
+    """``n`` more worker processes on the same study; the URL's password goes to them
+    through ``DDPG_JAX_STORAGE_PASSWORD``, never on their command line."""
+    if n <= 0:
+        return []
+    from sqlalchemy.engine import make_url
+
+    from ddpg_jax.sweep.storage import PASSWORD_ENV
+
+    parsed = make_url(url)
+    env = dict(os.environ)
+    if parsed.password:
+        env[PASSWORD_ENV] = parsed.password
+        url = parsed.set(password=None).render_as_string(hide_password=False)
+    argv = [sys.executable, "-m", "ddpg_jax.cli", "sweep", spec.path, "--dir", str(sweep_dir),
+            "--storage", url, "--study", name, "--workers", "1", "--no-progress"]
+    if stale_seconds is not None:
+        argv += ["--stale-seconds", repr(stale_seconds)]
+    return [subprocess.Popen(argv, env=env) for _ in range(n)]
