@@ -28,3 +28,18 @@ def test_from_python_example_runs(tmp_path):
     lines = out.stdout.strip().splitlines()
     assert lines[0].startswith("final evaluation: -") and lines[1].startswith("5 episodes from seed 123: -")
     assert (tmp_path / "runs" / "from-python" / "eval.json").exists()
+
+
+def test_the_sweeps_example_is_the_shipped_grid_2x2_sweep_file(tmp_path):
+    pytest.importorskip("optuna")
+    from ddpg_jax.sweep.spec import load_spec
+
+    section = (ROOT / "README.md").read_text().split("## Sweeps\n", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```toml\n(.*?)```", section, re.S)
+    assert blocks, "the Sweeps section shows a sweep file"
+    (tmp_path / "grid_2x2.toml").write_text(blocks[0])
+    shown = load_spec(tmp_path / "grid_2x2.toml")
+    shipped = load_spec(ROOT / "experiments" / "sweeps" / "grid_2x2.toml")
+    assert {**vars(shown), "path": None} == {**vars(shipped), "path": None}
+    for path in sorted((ROOT / "experiments" / "sweeps").glob("*.toml")):
+        load_spec(path)  # every shipped sweep file passes its checks

@@ -89,12 +89,16 @@ def _report(argv: list[str]) -> int:
     parser.add_argument("--storage", default=None, metavar="URL",
                         help="the sweep's storage, when it is not the SQLite file in SWEEP_DIR")
     parser.add_argument("--study", default=None, metavar="NAME")
+    parser.add_argument("--curves", type=int, default=3, metavar="N",
+                        help="learning curves of the N best trials (default: 3)")
     args = parser.parse_args(argv)
+    if args.curves < 1:
+        raise ValueError(f"--curves={args.curves} is invalid; allowed: a positive integer")
     _need_optuna()
     from ddpg_jax.sweep.report import write_report
     from ddpg_jax.sweep.storage import resolve_url
 
     url = resolve_url(args.storage, args.sweep_dir) if args.storage else None
-    path = write_report(args.sweep_dir, args.out, url=url, study_name=args.study)
+    path = write_report(args.sweep_dir, args.out, url=url, study_name=args.study, curves=args.curves)
     print(json.dumps({"report": str(path)}))
     return 0

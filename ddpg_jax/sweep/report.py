@@ -69,10 +69,28 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def _median_to_200(sweep_dir: Path, trial) -> str:
+    """Median over the trial's runs of the steps to first reach -200 (Pendulum's "learned
+    to swing up and hold"), with how many runs got there."""
+    steps = []
+    seeds = trial.user_attrs.get("seeds", [])
+    for seed in seeds:
+        run = trial_dir(sweep_dir, trial.number) / f"seed{seed}"
+        if not (run / "metrics.jsonl").exists():
+            return ""
+        evals = [r for r in read_metrics(run) if r["kind"] == "eval"]
+        steps.append(first_step_at_or_above([e["step"] for e in evals], [e["mean_return"] for e in evals], -200.0))
+    reached = [s for s in steps if s is not None]
+    if len(reached) * 2 <= len(steps):
+        return f"never ({len(reached)}/{len(steps)})"
+    return f"{float(np.median([math.inf if s is None else s for s in steps])):.0f} ({len(reached)}/{len(steps)})"
+
+
 def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: str | None = None,
-                 study_name: str | None = None) -> Path:
+                 study_name: str | None = None, curves: int = BEST_CURVES) -> Path:
     """Writes ``OUT/README.md``, ``OUT/curves.png`` and ``OUT/params.png`` (default
-    ``OUT``: ``SWEEP_DIR/report``); returns the Markdown file's path."""
+    ``OUT``: ``SWEEP_DIR/report``) with the learning curves of the ``curves`` best trials;
+    returns the Markdown file's path."""
     from optuna.trial import TrialState
 
     sweep_dir = Path(sweep_dir)
@@ -108,7 +126,7 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
                   f"[{best.user_attrs['ci95'][0]:.2f}, {best.user_attrs['ci95'][1]:.2f}] with "
                   + ", ".join(f"`{k} = {_fmt(v)}`" for k, v in best.params.items()) + ".", ""]
         lines += _runs_table(sweep_dir, best)
-        _plot_curves(sweep_dir, complete[:BEST_CURVES], out / "curves.png")
+        _plot_curves(sweep_dir, complete[:curves], out / "curves.png")
         lines += ["## Learning curves of the best trials", "",
                   "Interquartile mean across seeds of the deterministic evaluation, with the "
                   "95% stratified-bootstrap band (Agarwal et al., 2021).", "",
@@ -118,9 +136,13 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
             lines += ["## Each parameter against the metric", "",
                       "Each point is a trial: its mean over seeds, with its 95% bootstrap CI.", "",
                       "![parameters](params.png)", ""]
-    lines += ["## All trials", "", "Sorted by the metric; CI: 95% percentile bootstrap over seeds.", "",
-              "| trial | " + " | ".join(names) + f" | {metric} | 95% CI | seeds | status |",
-              "|---:|" + "---:|" * len(names) + "---:|---|---|---|"]
+    pendulum = spec.get("base", {}).get("env_id", "Pendulum-v1") == "Pendulum-v1"
+    lines += ["## All trials", "", "Sorted by the metric; CI: 95% percentile bootstrap over seeds."
+              + (" Steps to -200: the median over seeds of the first evaluation at or above "
+                 "-200 (runs that got there / runs)." if pendulum else ""), "",
+              "| trial | " + " | ".join(names) + f" | {metric} | 95% CI |"
+              + (" steps to -200 |" if pendulum else "") + " seeds | status |",
+              "|---:|" + "---:|" * len(names) + "---:|---|" + ("---:|" if pendulum else "") + "---|---|"]
     for t in complete + failed + [t for t in trials if t not in complete and t not in failed]:
         params = " | ".join(_fmt(t.params.get(n, "")) for n in names)
         if t.state == TrialState.COMPLETE:
@@ -131,7 +153,8 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
             status = t.state.name.lower()
             if t.user_attrs.get("error"):
                 status += ": " + t.user_attrs["error"].replace("|", "\\|")[:120]
-        lines.append(f"| {t.number} | {params} | {value} | {ci} | {len(t.user_attrs.get('seeds', []))} | {status} |")
+        to200 = f" {_median_to_200(sweep_dir, t) if t.state == TrialState.COMPLETE else ''} |" if pendulum else ""
+        lines.append(f"| {t.number} | {params} | {value} | {ci} |{to200} {len(t.user_attrs.get('seeds', []))} | {status} |")
     lines.append("")
     path = out / "README.md"
     write_atomic(path, "\n".join(lines))

@@ -1,0 +1,79 @@
+"""Why late evaluations swing: ablations of the tutorial's defaults over 10 seeds each.
+
+Usage:
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 \
+        python experiments/final_return/ablate.py [--rows NAME,...] [--seeds 0-9]
+
+Each row is the defaults with a few fields changed (``ROWS``). Rows that differ from their
+group's first row only in float hyperparameters train together, as one batch of the
+on-device loop (``ondevice.driver.train_runs``): seeds x rows runs in one compiled call.
+Run directories go to experiments/final_return/runs/GROUP/ROW-seedS (not committed); a
+group whose runs all have their eval.json is not trained again. ``analyze.py`` reads them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from ddpg_jax.config import Config
+from ddpg_jax.ondevice.batch import parse_seeds
+from ddpg_jax.ondevice.driver import train_runs
+
+HERE = Path(__file__).parent
+RUNS = HERE / "runs"
+
+CLEANRL = dict(actor_lr=3e-4, critic_lr=3e-4, noise="gaussian", noise_scale=0.1,
+               buffer_size=1_000_000, learning_starts=1000, warmup_steps=1000)
+
+# group -> {row: overrides of the defaults}; the rows of a group differ only in floats.
+GROUPS: dict[str, dict[str, dict]] = {
+    "floats": {
+        "defaults": {},
+        "critic_lr_3e-4": dict(critic_lr=3e-4),
+        "actor_lr_3e-4": dict(actor_lr=3e-4),
+        "both_lr_3e-4": dict(actor_lr=3e-4, critic_lr=3e-4),
+        "ou_sigma_0.1": dict(noise_scale=0.1),
+    },
+    "cleanrl": {"cleanrl_like": CLEANRL},
+    "gaussian": {"gaussian_0.1": dict(noise="gaussian", noise_scale=0.1)},
+    "buffer_1e6": {"buffer_1e6": dict(buffer_size=1_000_000)},
+    "batch_256": {"batch_256": dict(batch_size=256)},
+    "warmup_1000": {"warmup_1000": dict(warmup_steps=1000)},
+    "learning_starts_1000": {"learning_starts_1000": dict(learning_starts=1000)},
+}
+
+
+def row_configs(overrides: dict, seeds: list[int], total_steps: int) -> list[Config]:
+    return [Config(total_steps=total_steps, seed=s, **overrides) for s in seeds]
+
+
+def done(group_dir: Path, names: list[str]) -> bool:
+    return all((group_dir / n / "eval.json").exists() for n in names)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--groups", default=",".join(GROUPS), help="comma-separated GROUPS keys")
+    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--total-steps", type=int, default=20_000)
+    args = parser.parse_args()
+    seeds = parse_seeds(args.seeds)
+    for group in args.groups.split(","):
+        rows = GROUPS[group]
+        configs, names = [], []
+        for row, overrides in rows.items():
+            configs += row_configs(overrides, seeds, args.total_steps)
+            names += [f"{row}-seed{s}" for s in seeds]
+        group_dir = RUNS / group
+        if done(group_dir, names):
+            print(f"{group}: done already", flush=True)
+            continue
+        t0 = time.perf_counter()
+        train_runs(configs, group_dir, names, overwrite=True, quiet=True, progress=False)
+        print(f"{group}: {len(configs)} runs in {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,199 @@
+"""The final-return experiment's report: every ablation row over its 10 seeds, with IQMs
+and 95% bootstrap CIs, learning curves, and a reading of the final policies.
+
+Usage:
+    python experiments/final_return/analyze.py
+
+Reads the run directories of ``ablate.py`` (and of ``preset.py``'s host-loop runs when
+present) and writes summary.json, table.md, curves.png and policies.png here.
+
+Per run, from its evaluation curve (10 fixed starts every 1 000 steps, deterministic;
+the device's JAX Pendulum for on-device runs) and eval.json (the final policy in real
+Gymnasium): steps to -200 and to -150 (first evaluation at or above; a run that never
+gets there counts as 21 000, and the table says how many), the final return, whether the
+run dips below -200 after first reaching it, and its worst evaluation after 8 000 steps.
+
+Per final policy (the defaults' and the rows named in ``POLICY_ROWS``), in Gymnasium from
+the same 10 starts: the return of the first 100 steps (the swing-up) and of the last 100
+(holding), the mean |θ| while holding, and the critic's Q(s, μ(s)) at the upright state
+against the discounted return the policy really collects from there (γ = 0.99, 1 000
+steps without the time limit).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddpg_jax.resume import load_run
+from ddpg_jax.runlog import read_metrics
+from ddpg_jax.stats import bootstrap_ci, first_step_at_or_above, iqm, iqm_curve_band
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+from ablate import GROUPS, RUNS  # noqa: E402
+
+NEVER = 21_000
+SEEDS = list(range(10))
+POLICY_ROWS = ("defaults", "critic_lr_3e-4", "cleanrl_like", "preset")
+CURVE_ROWS = ("defaults", "preset", "cleanrl_like")
+
+
+def rows() -> dict[str, Path]:
+    """Row name -> its group's directory, for every row that has runs."""
+    out = {}
+    for group, members in GROUPS.items():
+        for row in members:
+            if (RUNS / group / f"{row}-seed0" / "eval.json").exists():
+                out[row] = RUNS / group
+    preset = HERE / "runs" / "preset_host"
+    if (preset / "preset-seed0" / "eval.json").exists():
+        out["preset"] = preset
+    return out
+
+
+def run_figures(run_dir: Path) -> dict:
+    evals = [r for r in read_metrics(run_dir) if r["kind"] == "eval"]
+    steps = [e["step"] for e in evals]
+    returns = [e["mean_return"] for e in evals]
+    final = json.loads((run_dir / "eval.json").read_text())
+    to200 = first_step_at_or_above(steps, returns, -200.0)
+    after = [r for s, r in zip(steps, returns, strict=True) if to200 is not None and s > to200]
+    return {"steps": steps, "returns": returns, "final_return": final["mean_return"],
+            "final_upright_share": final.get("pendulum_upright_share"),
+            "to200": to200, "to150": first_step_at_or_above(steps, returns, -150.0),
+            "dips": bool(after) and min(after) < -200.0,
+            "worst_after_8000": min(r for s, r in zip(steps, returns, strict=True) if s > 8000)}
+
+
+def summarize(figures: list[dict]) -> dict:
+    def stat(values):
+        return {"iqm": iqm(values), "ci95": list(bootstrap_ci(values, iqm))}
+
+    to200 = [NEVER if f["to200"] is None else f["to200"] for f in figures]
+    to150 = [NEVER if f["to150"] is None else f["to150"] for f in figures]
+    finals = [f["final_return"] for f in figures]
+    return {"steps_to_-200": stat(to200), "never_-200": sum(f["to200"] is None for f in figures),
+            "steps_to_-150": stat(to150), "never_-150": sum(f["to150"] is None for f in figures),
+            "final_return": stat(finals), "dips": sum(f["dips"] for f in figures),
+            "below_-150_after_8000": sum(f["worst_after_8000"] < -150 for f in figures),
+            "worst_after_8000": min(f["worst_after_8000"] for f in figures), "runs": len(figures)}
+
+
+def policy_reading(run_dir: Path, gamma_horizon: int = 1000) -> dict:
+    """The final policy in Gymnasium: swing-up vs holding, the angle it holds, Q vs the
+    return it really gets from upright."""
+    config, ts, state = load_run(run_dir)
+    agent = state.agent
+    act = jax.jit(ts.agent.act)
+    env = gym.make("Pendulum-v1")
+    first, last, hold = [], [], []
+    for i in range(config.eval_episodes):
+        obs, _ = env.reset(seed=config.eval_seed + i)
+        rewards, thetas = [], []
+        for _ in range(200):
+            a = np.asarray(act(agent.actor_params, jnp.asarray(obs, jnp.float32))) * 2.0
+            obs, r, *_ = env.step(a)
+            rewards.append(r)
+            thetas.append(np.arctan2(obs[1], obs[0]))
+        first.append(sum(rewards[:100]))
+        last.append(sum(rewards[100:]))
+        hold.append(float(np.mean(np.abs(thetas[100:]))))
+    env.close()
+    # From upright at rest, without the time limit: the discounted return really collected.
+    pend = gym.make("Pendulum-v1").unwrapped
+    pend.reset(seed=0)
+    pend.state = np.array([0.0, 0.0])
+    obs = np.array([1.0, 0.0, 0.0], np.float32)
+    upright = obs.copy()
+    ret, discount = 0.0, 1.0
+    for _ in range(gamma_horizon):
+        a = np.asarray(act(agent.actor_params, jnp.asarray(obs, jnp.float32))) * 2.0
+        obs, r, *_ = pend.step(a)
+        ret += discount * r
+        discount *= config.gamma
+    networks = ts.agent.networks
+    up = jnp.asarray(upright)[None]
+    q = float(networks.critic(agent.critic_params, up, ts.agent.act(agent.actor_params, up))[0])
+    return {"first_100_steps": float(np.mean(first)), "last_100_steps": float(np.mean(last)),
+            "hold_abs_theta": float(np.mean(hold)), "q_upright": q, "mc_upright": ret}
+
+
+def cell(s: dict, key: str, fmt: str = "{:.0f}", never: str | None = None) -> str:
+    """``IQM [low, high]`` of one row's figure (and how many runs never got there)."""
+    v = s[key]
+    text = f"{fmt.format(v['iqm'])} [{fmt.format(v['ci95'][0])}, {fmt.format(v['ci95'][1])}]"
+    return text + (f" ({s[never]} never)" if never and s[never] else "")
+
+
+def main() -> None:
+    found = rows()
+    per_row, per_run = {}, {}
+    for row, group_dir in found.items():
+        figures = [run_figures(group_dir / f"{row}-seed{s}") for s in SEEDS]
+        per_run[row] = figures
+        per_row[row] = summarize(figures)
+    readings = {}
+    for row in POLICY_ROWS:
+        if row in found:
+            readings[row] = [policy_reading(found[row] / f"{row}-seed{s}") for s in SEEDS]
+    (HERE / "summary.json").write_text(json.dumps(
+        {"rows": per_row, "policies": readings,
+         "runs": {r: [{k: v for k, v in f.items() if k not in ("steps", "returns")} for f in fs]
+                  for r, fs in per_run.items()}}, indent=2) + "\n")
+    lines = ["| row | steps to -200 | steps to -150 | final return | dips below -200 | runs below -150 after 8 000 |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for row, s in per_row.items():
+        lines.append(f"| {row} | {cell(s, 'steps_to_-200', never='never_-200')} | "
+                     f"{cell(s, 'steps_to_-150', never='never_-150')} | {cell(s, 'final_return', '{:.1f}')} | "
+                     f"{s['dips']} / {s['runs']} | {s['below_-150_after_8000']} / {s['runs']} |")
+    if readings:
+        lines += ["", "| row | seed | final return | first 100 steps | last 100 steps | hold mean abs θ (rad) | Q(upright) | true discounted return from upright |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for row, rs in readings.items():
+            for seed, (r, f) in enumerate(zip(rs, per_run[row], strict=True)):
+                lines.append(f"| {row} | {seed} | {f['final_return']:.1f} | {r['first_100_steps']:.1f} | "
+                             f"{r['last_100_steps']:.2f} | {r['hold_abs_theta']:.4f} | {r['q_upright']:.2f} | {r['mc_upright']:.2f} |")
+    (HERE / "table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    plot(per_run)
+
+
+def plot(per_run: dict[str, list[dict]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    for row in CURVE_ROWS:
+        if row not in per_run:
+            continue
+        steps = per_run[row][0]["steps"]
+        curves = np.array([f["returns"] for f in per_run[row]])
+        mid, lo, hi = iqm_curve_band(curves)
+        for ax in axes:
+            ax.plot(steps, mid, label=row)
+            ax.fill_between(steps, lo, hi, alpha=0.2)
+    axes[0].set_title("IQM evaluation return over 10 seeds, 95% bootstrap band")
+    axes[1].set_title("the same, from 5 000 steps")
+    axes[1].set_xlim(5000, 20000)
+    axes[1].set_ylim(-200, -95)
+    for ax in axes:
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("evaluation return")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(HERE / "curves.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
