@@ -68,6 +68,10 @@ class Config:
     """Mean-reversion rate θ of the Ornstein-Uhlenbeck noise."""
     ou_mu: float = 0.0
     """Long-run mean μ of the Ornstein-Uhlenbeck noise."""
+    noise_decay_steps: int = 0
+    """Scale the exploration noise down linearly over this many env steps, to noise_final_fraction of its size (0: constant noise, the tutorial's)."""
+    noise_final_fraction: float = 0.1
+    """The fraction of the exploration noise left after noise_decay_steps, in [0, 1]."""
     bootstrap_on_truncation: bool = True
     """Bootstrap through time-limit truncations; False stores done = terminated or truncated, as the tutorial."""
     eval_every: int = 1_000
@@ -107,7 +111,9 @@ class Config:
         _positive(self, "total_steps", "batch_size", "buffer_size", "eval_episodes", "log_every")
         _non_negative(self, "warmup_steps", "eval_every", "seed", "eval_seed")
         _positive(self, "actor_lr", "critic_lr", "noise_scale")
-        _non_negative(self, "ou_theta")
+        _non_negative(self, "ou_theta", "noise_decay_steps")
+        if not 0.0 <= self.noise_final_fraction <= 1.0:
+            _fail(self, "noise_final_fraction", "a number in [0, 1]")
         _finite(self, "ou_mu")
         if not 1 <= self.learning_starts:
             _fail(self, "learning_starts", "an integer >= 1")

@@ -171,6 +171,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
     batch_size = config.batch_size
     learning_starts = config.learning_starts
     warmup_steps = config.warmup_steps
+    decay_steps, final_fraction = config.noise_decay_steps, config.noise_final_fraction
     bootstrap_on_truncation = config.bootstrap_on_truncation
     per_eps = config.per_eps
     no_slots = jnp.full((batch_size,), -1, jnp.int32)  # outside the buffer: set_priorities skips it
@@ -194,6 +195,9 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
     def explore(key, actor_params, obs, noise_state, env_steps, hyper):
         keys = act_keys(key)
         eps, noise_state = noise.sample(keys.noise, noise_state, hyper)
+        if decay_steps:  # traced only when on: the default step is the same program
+            left = jnp.clip(1.0 - env_steps.astype(eps.dtype) / decay_steps, 0.0, 1.0)
+            eps = eps * (final_fraction + (1.0 - final_fraction) * left)
         policy = jnp.clip(agent.act(actor_params, obs) + eps, -1.0, 1.0)
         uniform = jax.random.uniform(keys.uniform, policy.shape, policy.dtype, -1.0, 1.0)
         return jnp.where(env_steps < warmup_steps, uniform, policy), noise_state

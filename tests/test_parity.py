@@ -140,6 +140,16 @@ def test_training_run_float64_gaussian_tutorial_done_and_warmup():
     assert report.ok, parity.format_training(report)
 
 
+@pytest.mark.slow
+def test_training_run_float64_decaying_noise():
+    """OU noise scaled down to a fifth of its size over the first 500 steps."""
+    config = Config(hidden_sizes=(64, 64), noise_decay_steps=500, noise_final_fraction=0.2,
+                    total_steps=600)
+    report = parity.compare_training(config, dtype="float64")
+    assert len(report.jax_returns) == 3
+    assert report.ok, parity.format_training(report)
+
+
 def test_replayed_draws_catch_an_update_the_jax_step_did_not_do():
     from ddpg_jax import torch_ref
 

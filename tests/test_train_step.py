@@ -116,6 +116,34 @@ def test_warmup_actions_are_uniform_then_policy():
     np.testing.assert_allclose(actions[-1], np.clip(policy, -1, 1)[0], atol=1e-5)
 
 
+def test_noise_decays_linearly_to_its_final_fraction():
+    # Gaussian noise of σ 0.5 falls to a quarter of its size over 200 env steps: measured
+    # as |action - policy| against the same draws without the decay. Updates never start.
+    def deviations(**decay):
+        cfg = Config(**{**SMALL, "buffer_size": 1000, "learning_starts": 1000}, noise="gaussian",
+                     noise_scale=0.5, **decay)
+        ts, host = _parts(cfg)
+        step = jax.jit(host.step)
+        state = ts.init(jax.random.PRNGKey(0))
+        fixed = host.pack(np.zeros(3), np.zeros(1), 0.0, np.zeros(3), 0.0, 0.0, np.full(3, 0.1))
+        policy = float(ts.agent.act(state.agent.actor_params, jnp.full(3, 0.1))[0])
+        out = []
+        for _ in range(300):
+            state, a, _ = step(state, fixed)
+            out.append(float(a[0]) - policy)
+        return np.array(out)
+
+    plain = deviations()
+    decayed = deviations(noise_decay_steps=200, noise_final_fraction=0.25)
+    keep = np.abs(plain) < 0.5  # unclipped draws only: a clipped one is not scaled
+    ratio = decayed[keep] / plain[keep]
+    steps = np.arange(1, 301)[keep]  # the k-th step's action is taken at env_steps = k
+    expected = 0.25 + 0.75 * np.clip(1 - steps / 200, 0, 1)
+    np.testing.assert_allclose(ratio, expected, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="noise_final_fraction=1.5 is invalid"):
+        Config(noise_final_fraction=1.5)
+
+
 def _transitions(rng, count):
     """``count`` random environment steps as a stacked ``EnvTransition`` and policy obs."""
     ends = rng.random(count) < 0.1

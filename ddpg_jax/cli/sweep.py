@@ -91,7 +91,11 @@ def _report(argv: list[str]) -> int:
     parser.add_argument("--study", default=None, metavar="NAME")
     parser.add_argument("--curves", type=int, default=3, metavar="N",
                         help="learning curves of the N best trials (default: 3)")
+    parser.add_argument("--notes", type=Path, default=None, metavar="FILE",
+                        help="a Markdown file (a reading of the results) to put in after the summary")
     args = parser.parse_args(argv)
+    if args.notes is not None and not args.notes.is_file():
+        raise ValueError(f"--notes {str(args.notes)!r} is not a file")
     if args.curves < 1:
         raise ValueError(f"--curves={args.curves} is invalid; allowed: a positive integer")
     _need_optuna()
@@ -99,6 +103,7 @@ def _report(argv: list[str]) -> int:
     from ddpg_jax.sweep.storage import resolve_url
 
     url = resolve_url(args.storage, args.sweep_dir) if args.storage else None
-    path = write_report(args.sweep_dir, args.out, url=url, study_name=args.study, curves=args.curves)
+    path = write_report(args.sweep_dir, args.out, url=url, study_name=args.study, curves=args.curves,
+                        notes=args.notes)
     print(json.dumps({"report": str(path)}))
     return 0

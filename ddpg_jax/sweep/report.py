@@ -87,10 +87,12 @@ def _median_to_200(sweep_dir: Path, trial) -> str:
 
 
 def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: str | None = None,
-                 study_name: str | None = None, curves: int = BEST_CURVES) -> Path:
+                 study_name: str | None = None, curves: int = BEST_CURVES,
+                 notes: str | Path | None = None) -> Path:
     """Writes ``OUT/README.md``, ``OUT/curves.png`` and ``OUT/params.png`` (default
     ``OUT``: ``SWEEP_DIR/report``) with the learning curves of the ``curves`` best trials;
-    returns the Markdown file's path."""
+    returns the Markdown file's path. ``notes``: a Markdown file (a reading of the
+    results) put in after the summary, so a regenerated report keeps it."""
     from optuna.trial import TrialState
 
     sweep_dir = Path(sweep_dir)
@@ -118,6 +120,8 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
     if spec.get("base"):
         lines += ["Base config (the defaults otherwise): "
                   + ", ".join(f"`{k} = {v}`" for k, v in spec["base"].items()) + ".", ""]
+    if notes is not None:
+        lines += [Path(notes).read_text(encoding="utf-8").rstrip(), ""]
     lines += _throughput(study.user_attrs.get("host_baseline"), trials)
     if complete:
         best = complete[0]

@@ -100,6 +100,9 @@ def train(
     def choose_action(state: np.ndarray, step: int) -> torch.Tensor:
         normal, uniform = draws.exploration(step, action_dim)
         noise = agent.noise.sample(normal)  # the process advances in warm-up too
+        if config.noise_decay_steps:  # linearly down to noise_final_fraction of its size
+            left = min(max(1.0 - step / config.noise_decay_steps, 0.0), 1.0)
+            noise = noise * (config.noise_final_fraction + (1.0 - config.noise_final_fraction) * left)
         if step < config.warmup_steps:
             return uniform
         return torch.clamp(agent.act(state) + noise, -1.0, 1.0)
