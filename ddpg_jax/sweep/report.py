@@ -24,7 +24,7 @@ import numpy as np
 from ddpg_jax.atomic import atomic_open, write_atomic
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import first_step_at_or_above, iqm, iqm_curve_band
-from ddpg_jax.sweep.storage import open_storage
+from ddpg_jax.sweep.storage import default_url, open_storage
 from ddpg_jax.sweep.worker import trial_dir
 
 BEST_CURVES = 3
@@ -38,7 +38,9 @@ def _study(sweep_dir: Path, url: str | None, study_name: str | None):
         raise ValueError(f"{str(sweep_dir)!r} is not a sweep directory (no sweep.json); allowed: "
                          "the --dir of a ddpg-jax sweep")
     info = json.loads(info_path.read_text())
-    if url is None:
+    if url is None and info["storage"] is None:
+        url = default_url(sweep_dir)
+    elif url is None:
         if "***" in info["storage"]:
             raise ValueError("the sweep's storage needs a password; allowed: --storage URL with "
                              "the password in $DDPG_JAX_STORAGE_PASSWORD")
@@ -61,6 +63,10 @@ def _curves(sweep_dir: Path, number: int, seeds: list[int]):
         if s == steps:
             rows.append([e["mean_return"] for e in evals])
     return steps, np.array(rows, np.float64)
+
+
+def _n(count: int, noun: str) -> str:
+    return f"{count} {noun}" + ("" if count == 1 else "es" if noun.endswith("ch") else "s")
 
 
 def _fmt(value: Any) -> str:
@@ -109,9 +115,10 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
     metric = spec.get("metric", "final_return")
 
     lines = [f"# Sweep `{study.study_name}`", "",
-             f"Sweep file `{info.get('sweep_file')}`; storage `{info.get('storage')}`. "
-             f"{spec.get('sampler', '?')} search, {len(trials)} trials x {len(spec.get('seeds', []))} "
-             f"seeds ({spec.get('seeds')}), {spec.get('total_steps')} env steps per run; metric "
+             f"Sweep file `{info.get('sweep_file')}`; storage "
+             + (f"`{info['storage']}`. " if info.get("storage") else "SQLite, `study.db` in the sweep directory. ")
+             + f"{spec.get('sampler', '?')} search, {_n(len(trials), 'trial')} x {_n(len(spec.get('seeds', [])), 'seed')} "
+             f"({spec.get('seeds')}), {spec.get('total_steps')} env steps per run; metric "
              f"`{metric}` ({'higher' if maximize else 'lower'} is better): "
              + ("the final policy's return in Gymnasium (eval.json)" if metric == "final_return"
                 else "the area under the evaluation curve per step (its mean return)") + ".", "",
@@ -129,13 +136,13 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
                   f"Trial {best.number}: {metric} {best.value:.2f} "
                   f"[{best.user_attrs['ci95'][0]:.2f}, {best.user_attrs['ci95'][1]:.2f}] with "
                   + ", ".join(f"`{k} = {_fmt(v)}`" for k, v in best.params.items()) + ".", ""]
-        lines += _runs_table(sweep_dir, best)
+        lines += _runs_table(sweep_dir, best, out / "best_runs.png")
         _plot_curves(sweep_dir, complete[:curves], out / "curves.png")
         lines += ["## Learning curves of the best trials", "",
                   "Interquartile mean across seeds of the deterministic evaluation, with the "
                   "95% stratified-bootstrap band (Agarwal et al., 2021).", "",
                   "![learning curves](curves.png)", ""]
-        if names:
+        if names and len(complete) > 1:
             _plot_params(complete, names, spec, out / "params.png", metric)
             lines += ["## Each parameter against the metric", "",
                       "Each point is a trial: its mean over seeds, with its 95% bootstrap CI.", "",
@@ -177,7 +184,7 @@ def _throughput(baseline: dict | None, trials) -> list[str]:
     seconds = sum(b["seconds"] for b in batches.values())
     loops = sorted({b["loop"] for b in batches.values()})
     lines = ["## Throughput", "",
-             f"{len(batches)} batches ({', '.join(loops)} loop), {steps} env steps in "
+             f"{_n(len(batches), 'batch')} ({', '.join(loops)} loop), {steps} env steps in "
              f"{seconds:.0f} s of training (compile and the final Gymnasium evaluations "
              f"included): **{steps / seconds:.0f} env steps/s** in all."]
     if baseline:
@@ -189,9 +196,9 @@ def _throughput(baseline: dict | None, trials) -> list[str]:
     return lines + [""]
 
 
-def _runs_table(sweep_dir: Path, trial) -> list[str]:
+def _runs_table(sweep_dir: Path, trial, figure: Path) -> list[str]:
     rows = ["| seed | final return | best evaluation | steps to -200 |", "|---:|---:|---:|---:|"]
-    finals = []
+    finals, reached = [], []
     for seed, final in zip(trial.user_attrs.get("seeds", []), trial.user_attrs.get("per_seed", []), strict=False):
         run = trial_dir(sweep_dir, trial.number) / f"seed{seed}"
         best, to200 = "", ""
@@ -200,32 +207,73 @@ def _runs_table(sweep_dir: Path, trial) -> list[str]:
             best = f"{max(e['mean_return'] for e in evals):.1f}"
             first = first_step_at_or_above([e["step"] for e in evals], [e["mean_return"] for e in evals], -200.0)
             to200 = "never" if first is None else str(first)
+            reached.append(first)
         finals.append(final)
         rows.append(f"| {seed} | {final:.1f} | {best} | {to200} |")
+    _plot_runs(finals, reached, figure)
     return ["Its runs (the metric per seed; steps to -200: the first evaluation at or above "
-            f"-200). IQM of the metric: {iqm(finals):.2f}.", "", *rows, ""]
+            f"-200). IQM of the metric: {iqm(finals):.2f}.", "", *rows, "",
+            "![the best trial's runs](best_runs.png)", ""]
 
 
-def _plot_curves(sweep_dir: Path, trials, path: Path) -> None:
+def _plot_runs(finals: list[float], reached: list[int | None], path: Path) -> None:
+    """The distribution over seeds of the best trial's metric and steps to -200."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    panels = [("metric per seed", finals)]
+    if reached and any(r is not None for r in reached):
+        panels.append(("steps to -200 per seed", [r for r in reached if r is not None]))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 2.6), squeeze=False)
+    rng = np.random.default_rng(0)
+    for ax, (title, values) in zip(axes.ravel(), panels, strict=True):
+        v = np.asarray(values, np.float64)
+        ax.scatter(v, rng.uniform(-0.2, 0.2, v.size), alpha=0.7)
+        ax.axvline(iqm(v), color="k", lw=1, label=f"IQM {iqm(v):.1f}")
+        ax.axvline(float(np.median(v)), color="k", ls=":", lw=1, label=f"median {np.median(v):.1f}")
+        ax.set_yticks([])
+        ax.set_title(title)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    with atomic_open(path) as f:
+        fig.savefig(f, format="png", dpi=100)
+    plt.close(fig)
+
+
+def _plot_curves(sweep_dir: Path, trials, path: Path) -> None:
+    """Left: whole runs; right: the last three quarters, zoomed on where the curves end up."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    late = []
     for t in trials:
         steps, curves = _curves(sweep_dir, t.number, t.user_attrs.get("seeds", []))
         if steps is None or not len(curves):
             continue
         mid, lo, hi = iqm_curve_band(curves)
         label = f"trial {t.number} ({t.value:.1f}): " + ", ".join(f"{k}={_fmt(v)}" for k, v in t.params.items())
-        ax.plot(steps, mid, label=label[:90])
-        ax.fill_between(steps, lo, hi, alpha=0.2)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("evaluation return (IQM across seeds)")
-    ax.set_title("Best trials: IQM with 95% stratified-bootstrap band")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+        for ax in axes:
+            ax.plot(steps, mid, label=label[:90])
+            ax.fill_between(steps, lo, hi, alpha=0.2)
+        keep = np.asarray(steps) >= 0.25 * steps[-1]
+        late += [lo[keep].min(), hi[keep].max()]
+    if late:
+        pad = 0.05 * (max(late) - min(late) + 1e-9)
+        axes[1].set_ylim(min(late) - pad, max(late) + pad)
+        axes[1].set_xlim(0.25 * max(steps), max(steps))
+    axes[0].set_title("Best trials: IQM across seeds, 95% stratified-bootstrap band")
+    axes[1].set_title("the same, last three quarters")
+    for ax in axes:
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("evaluation return")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     with atomic_open(path) as f:
         fig.savefig(f, format="png", dpi=110)

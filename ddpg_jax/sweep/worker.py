@@ -363,8 +363,11 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
     name = study_name or spec.name
     storage = open_storage(url)
     study = open_study(spec, storage, name)
+    from ddpg_jax.sweep.storage import default_url
+
+    shown = None if url == default_url(sweep_dir) else redact(url)  # None: study.db here
     write_atomic(sweep_dir / "sweep.json", json.dumps(
-        {"study": name, "storage": redact(url), "sweep_file": spec.path}, indent=2) + "\n")
+        {"study": name, "storage": shown, "sweep_file": spec.path}, indent=2) + "\n")
     children = _spawn(workers - 1, spec, sweep_dir, url, name, stale_seconds)
     kwargs = {} if stale_seconds is None else {"stale_seconds": stale_seconds}
     try:
