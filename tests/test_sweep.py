@@ -172,6 +172,18 @@ def test_two_workers_on_postgresql_finish_every_trial_exactly_once(tmp_path):
         assert all(password not in o + e for o, e in outs)
 
 
+@pytest.mark.slow
+def test_workers_2_starts_a_second_process_and_each_trial_runs_once(tmp_path):
+    path = sweep_file(tmp_path / "w.toml", HOST_SWEEP, "actor_lr = [1e-4, 2e-4, 3e-4, 4e-4]\n", HOST_BASE)
+    proc = _cli("sweep", str(path), "--dir", str(tmp_path / "out"), "--no-progress", "--workers", "2")
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    trained = _trained(err)  # the second worker writes to the same stderr
+    assert sorted(trained) == [0, 1, 2, 3], err
+    study = _study(f"sqlite:///{tmp_path / 'out' / 'study.db'}", "w")
+    assert all(t.value is not None for t in study.get_trials()) and len(study.get_trials()) == 4
+
+
 def _hashes(directory: Path) -> dict[str, str]:
     return {str(f.relative_to(directory)): hashlib.sha256(f.read_bytes()).hexdigest()
             for f in sorted(directory.rglob("*")) if f.is_file()}
