@@ -8,6 +8,15 @@ bootstrapped target, one Adam step on the actor's ``-mean Q(s, μ(s))`` through 
 The batch carries the bootstrap multiplier ``discount`` (``γ(1 - terminated)`` for a
 one-step transition, ``γ^m(1 - terminated)`` for an m-step one), so the update does not
 care how the transition was assembled.
+
+Switches of the config, all off by default, change the update where they are on
+(decided at trace time, so the default traces the plain DDPG ops): TD3's three changes
+(Fujimoto et al. 2018, arXiv:1802.09477) are ``twin_critics`` (two critics, each
+regressed on ``y = r + discount · min(Q1', Q2')``, the actor following critic 1),
+``target_policy_noise`` (``μ'(s')`` smoothed by clipped Gaussian noise) and
+``policy_delay`` (the actor's step and the soft target updates on every d-th update
+only); ``critic_dropout`` and ``critic_layer_norm`` change the critic (networks.py),
+``weight_decay`` and ``grad_clip_norm`` the optimizer (optim.py).
 """
 
 from __future__ import annotations
@@ -22,12 +31,14 @@ import optax
 from ddpg_jax.config import Config
 from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.networks import Networks, make_networks
-from ddpg_jax.optim import adam
+from ddpg_jax.optim import optimizer as make_optimizer
 from ddpg_jax.replay.base import Batch
 
 
 class AgentState(NamedTuple):
-    """Everything the update changes."""
+    """Everything the update changes. The ``critic2_*`` parts exist with
+    ``twin_critics`` only (None, an empty pytree, otherwise: the plain state's leaves
+    and key paths are unchanged)."""
 
     actor_params: Any
     critic_params: Any
@@ -36,6 +47,9 @@ class AgentState(NamedTuple):
     actor_opt: optax.OptState
     critic_opt: optax.OptState
     step: jax.Array  # int32 [], number of updates done
+    critic2_params: Any = None
+    critic2_target: Any = None
+    critic2_opt: optax.OptState | None = None
 
 
 class UpdateInfo(NamedTuple):
@@ -49,6 +63,34 @@ class UpdateInfo(NamedTuple):
     q_mean: jax.Array
     td_target: jax.Array
     td_error: jax.Array
+
+
+class UpdateKeys(NamedTuple):
+    """The subkeys of one update (drawn from only where a switch uses them):
+    ``target_noise`` smooths the target action, ``critic``/``critic2``/``actor`` key
+    the critic's dropout in each loss."""
+
+    target_noise: jax.Array
+    critic: jax.Array
+    critic2: jax.Array
+    actor: jax.Array
+
+
+def update_keys(key: jax.Array) -> UpdateKeys:
+    """Splits an update's key into its named subkeys."""
+    return UpdateKeys(*jax.random.split(key, 4))
+
+
+def target_noise_normal(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
+    """The standard normal ``[B, act_dim]`` under an update's target policy smoothing, as
+    ``update(key, ...)`` draws it (the parity check hands it to the torch reference)."""
+    return jax.random.normal(update_keys(key).target_noise, shape, dtype)
+
+
+def smoothed(action: jax.Array, normal: jax.Array, sigma: float, noise_clip: float) -> jax.Array:
+    """TD3's target policy smoothing: ``clip(a + clip(σ·ε, -c, c), -1, 1)``, in the actor's
+    [-1, 1] action space (Fujimoto et al. 2018, eq. 14)."""
+    return jnp.clip(action + jnp.clip(sigma * normal, -noise_clip, noise_clip), -1.0, 1.0)
 
 
 class Agent(NamedTuple):
@@ -74,90 +116,146 @@ def polyak(new: Any, old: Any, hyper: Hyperparams) -> Any:
 def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Agent:
     """Builds the DDPG functions for one observation and action size.
 
+    The stabilising switches of ``config`` (critic dropout and layer norm, weight decay,
+    gradient clipping, TD3's twin critics, target smoothing and policy delay) are read
+    here, at trace time: with all of them off the update traces the plain DDPG ops.
+
     Args:
       config: the run's config (γ is not used here: it is folded into ``Batch.discount``).
       obs_dim: size of a flat observation.
       act_dim: size of a flat action.
       dtype: parameter dtype (float64 needs ``jax_enable_x64``, for parity checks).
     """
-    nets = make_networks(obs_dim, act_dim, config.hidden_sizes)
+    nets = make_networks(obs_dim, act_dim, config.hidden_sizes,
+                         critic_layer_norm=config.critic_layer_norm,
+                         critic_dropout=config.critic_dropout)
     defaults = hyperparams_of(config, dtype)
-    # optax.adam, with bias corrections that stay accurate in float32 (see optim.py). The
-    # learning rate only scales the update: its state is the same for every rate.
-    init_optim = adam(config.actor_lr).init
+    twin, delay = config.twin_critics, config.policy_delay
+    sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
+    draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
+
+    def optimizer(learning_rate) -> optax.GradientTransformation:
+        # Adam with bias corrections that stay accurate in float32 (see optim.py). The
+        # learning rate only scales the update: its state is the same for every rate.
+        return make_optimizer(learning_rate, config.weight_decay, config.grad_clip_norm)
+
+    def init_critic(key: jax.Array) -> tuple[Any, Any, optax.OptState]:
+        params = nets.critic_init(key, dtype)
+        # The tutorial's copy.deepcopy: targets start equal to the online networks.
+        return params, jax.tree.map(jnp.copy, params), optimizer(config.critic_lr).init(params)
 
     def init(key: jax.Array) -> AgentState:
         actor_key, critic_key = jax.random.split(key)
         actor_params = nets.actor_init(actor_key, dtype)
-        critic_params = nets.critic_init(critic_key, dtype)
-        return AgentState(
+        critic_params, critic_target, critic_opt = init_critic(critic_key)
+        state = AgentState(
             actor_params=actor_params,
             critic_params=critic_params,
-            # The tutorial's copy.deepcopy: targets start equal to the online networks.
             actor_target=jax.tree.map(jnp.copy, actor_params),
-            critic_target=jax.tree.map(jnp.copy, critic_params),
-            actor_opt=init_optim(actor_params),
-            critic_opt=init_optim(critic_params),
+            critic_target=critic_target,
+            actor_opt=optimizer(config.actor_lr).init(actor_params),
+            critic_opt=critic_opt,
             step=jnp.zeros((), jnp.int32),
         )
+        if twin:
+            critic2_params, critic2_target, critic2_opt = init_critic(jax.random.fold_in(key, 2))
+            state = state._replace(critic2_params=critic2_params, critic2_target=critic2_target,
+                                   critic2_opt=critic2_opt)
+        return state
 
     def act(actor_params, obs: jax.Array) -> jax.Array:
         return nets.actor(actor_params, obs)
 
-    def critic_loss_fn(critic_params, batch: Batch, target: jax.Array, weights: jax.Array):
-        q = nets.critic(critic_params, batch.obs, batch.action)
+    def critic_loss_fn(critic_params, batch: Batch, target: jax.Array, weights: jax.Array,
+                       dropout_key=None):
+        q = nets.critic(critic_params, batch.obs, batch.action, dropout_key)
         td_error = target - q
         loss = jnp.mean(weights * jnp.square(td_error))
         return loss, (q, td_error)
 
-    def actor_loss_fn(actor_params, critic_params, obs: jax.Array):
-        return -jnp.mean(nets.critic(critic_params, obs, nets.actor(actor_params, obs)))
+    def actor_loss_fn(actor_params, critic_params, obs: jax.Array, dropout_key=None):
+        return -jnp.mean(nets.critic(critic_params, obs, nets.actor(actor_params, obs), dropout_key))
+
+    def td_target(state: AgentState, batch: Batch, keys: UpdateKeys | None) -> jax.Array:
+        """``y = r + discount · Q'(s', μ'(s'))``; TD3's switches smooth ``μ'(s')`` and take
+        the smaller of the two target critics."""
+        next_action = nets.actor(state.actor_target, batch.next_obs)
+        if sigma:
+            normal = jax.random.normal(keys.target_noise, next_action.shape, next_action.dtype)
+            next_action = smoothed(next_action, normal, sigma, noise_clip)
+        next_q = nets.critic(state.critic_target, batch.next_obs, next_action)
+        if twin:
+            next_q = jnp.minimum(next_q, nets.critic(state.critic2_target, batch.next_obs, next_action))
+        return jax.lax.stop_gradient(batch.reward + batch.discount * next_q)
+
+    def critic_step(params, opt_state, batch, target, weights, lr, dropout_key):
+        """One optimizer step of a critic: ``(params, opt_state, loss, q, td_error)``."""
+        (loss, (q, td_error)), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
+            params, batch, target, weights, dropout_key)
+        updates, opt_state = optimizer(lr).update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss, q, td_error
+
+    def policy_step(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
+        """The actor's step through the updated critic 1, then the soft target updates."""
+        actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(
+            state.actor_params, state.critic_params, obs, dropout_key)
+        actor_updates, actor_opt = optimizer(hyper.actor_lr).update(
+            actor_grads, state.actor_opt, state.actor_params)
+        actor_params = optax.apply_updates(state.actor_params, actor_updates)
+        state = state._replace(
+            actor_params=actor_params,
+            actor_target=polyak(actor_params, state.actor_target, hyper),
+            critic_target=polyak(state.critic_params, state.critic_target, hyper),
+            actor_opt=actor_opt,
+        )
+        if twin:
+            state = state._replace(
+                critic2_target=polyak(state.critic2_params, state.critic2_target, hyper))
+        return state, actor_loss
+
+    def policy_hold(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
+        """A delayed update's turn without the actor's step: the actor's loss only."""
+        return state, actor_loss_fn(state.actor_params, state.critic_params, obs, dropout_key)
 
     def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None,
                hyper: Hyperparams | None = None):
-        """One DDPG update.
+        """One DDPG update (with TD3's changes where the config turns them on).
 
         Args:
-          key: randomness of the update. DDPG draws none; the key is there so that a
-            variant that does (target policy smoothing, dropout) keeps the signature.
+          key: randomness of the update: target policy smoothing and critic dropout
+            draw from it (``update_keys``); plain DDPG draws none.
           state: the agent's state.
           batch: a ``Batch`` of B transitions.
           weights: ``[B]`` importance weights of the critic's squared errors (None: ones).
           hyper: the learning rates and τ as arrays (None: the config's values).
 
         Returns:
-          ``(new_state, UpdateInfo)``.
+          ``(new_state, UpdateInfo)``; with twin critics ``critic_loss`` is the mean of
+          both critics' losses, and ``q_mean``, ``td_error`` are critic 1's. Under a policy
+          delay, ``actor_loss`` is the actor's loss on the batch in every update, stepped
+          or not.
         """
-        del key
+        keys = update_keys(key) if draws else UpdateKeys(None, None, None, None)
         hyper = defaults if hyper is None else hyper
         if weights is None:
             weights = jnp.ones_like(batch.reward)
-        next_action = nets.actor(state.actor_target, batch.next_obs)
-        next_q = nets.critic(state.critic_target, batch.next_obs, next_action)
-        target = jax.lax.stop_gradient(batch.reward + batch.discount * next_q)
-
-        (critic_loss, (q, td_error)), critic_grads = jax.value_and_grad(
-            critic_loss_fn, has_aux=True
-        )(state.critic_params, batch, target, weights)
-        critic_updates, critic_opt = adam(hyper.critic_lr).update(critic_grads, state.critic_opt)
-        critic_params = optax.apply_updates(state.critic_params, critic_updates)
-
-        actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(
-            state.actor_params, critic_params, batch.obs
-        )
-        actor_updates, actor_opt = adam(hyper.actor_lr).update(actor_grads, state.actor_opt)
-        actor_params = optax.apply_updates(state.actor_params, actor_updates)
-
-        new_state = AgentState(
-            actor_params=actor_params,
-            critic_params=critic_params,
-            actor_target=polyak(actor_params, state.actor_target, hyper),
-            critic_target=polyak(critic_params, state.critic_target, hyper),
-            actor_opt=actor_opt,
-            critic_opt=critic_opt,
-            step=state.step + 1,
-        )
+        target = td_target(state, batch, keys)
+        critic_params, critic_opt, critic_loss, q, td_error = critic_step(
+            state.critic_params, state.critic_opt, batch, target, weights, hyper.critic_lr, keys.critic)
+        state = state._replace(critic_params=critic_params, critic_opt=critic_opt)
+        if twin:
+            critic2_params, critic2_opt, critic2_loss, _, _ = critic_step(
+                state.critic2_params, state.critic2_opt, batch, target, weights, hyper.critic_lr,
+                keys.critic2)
+            state = state._replace(critic2_params=critic2_params, critic2_opt=critic2_opt)
+            critic_loss = 0.5 * (critic_loss + critic2_loss)
+        if delay > 1:
+            # TD3's `total_it % policy_freq == 0`, counting this update.
+            state, actor_loss = jax.lax.cond((state.step + 1) % delay == 0, policy_step, policy_hold,
+                                             state, batch.obs, hyper, keys.actor)
+        else:
+            state, actor_loss = policy_step(state, batch.obs, hyper, keys.actor)
         info = UpdateInfo(critic_loss, actor_loss, jnp.mean(q), target, td_error)
-        return new_state, info
+        return state._replace(step=state.step + 1), info
 
     return Agent(init, act, update, nets, obs_dim, act_dim, dtype)

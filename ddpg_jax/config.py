@@ -99,6 +99,24 @@ class Config:
     per_eps: float = 1e-6
     """PER ε: an item's priority is |TD error| + ε, so none falls to 0."""
 
+    # Stabilising switches (all off by default: the plain DDPG update, bit for bit).
+    critic_dropout: float = 0.0
+    """Dropout rate in the critic's hidden layers during updates (DroQ's order: dense, dropout, layer norm, ReLU); never in targets or evaluation (0: off)."""
+    critic_layer_norm: bool = False
+    """Layer normalisation after each of the critic's hidden dense layers, before the ReLU."""
+    weight_decay: float = 0.0
+    """Decoupled weight decay of both networks (AdamW, Loshchilov & Hutter 2019; 0: plain Adam)."""
+    grad_clip_norm: float = 0.0
+    """Clip each network's gradient to this global norm before Adam (0: off)."""
+    twin_critics: bool = False
+    """TD3's clipped double Q (Fujimoto et al. 2018): two critics, targets from the smaller target Q; the actor follows critic 1."""
+    target_policy_noise: float = 0.0
+    """TD3's target policy smoothing: σ of the Gaussian added to μ'(s') in the [-1, 1] action space (0: off)."""
+    target_noise_clip: float = 0.5
+    """The smoothing noise is clipped to [-c, c] before it is added (and the action to [-1, 1] after)."""
+    policy_delay: int = 1
+    """TD3's delayed policy updates: the actor and both targets update on every d-th critic update (1: every update)."""
+
     def __post_init__(self) -> None:
         _check_types(self)
         # -- checkpoints and resuming --
@@ -138,6 +156,7 @@ class Config:
             # config) would run code. Register the environment and pass its id instead.
             _fail(self, "env_id", "a registered Gymnasium id without a 'module:' prefix")
         _check_replay(self)
+        _check_switches(self)
 
     def replace(self, **changes: Any) -> Config:
         """Returns a copy with ``changes`` applied (and validated)."""
@@ -304,6 +323,13 @@ def _check_replay(cfg: Config) -> None:
     check_n_step(cfg.n_step, cfg.buffer_size, capacity_name="buffer_size")
     check_per(cfg.per_alpha, cfg.per_beta0, cfg.per_beta_steps, cfg.per_eps, prefix="per_",
               capacity=cfg.buffer_size)
+
+
+def _check_switches(cfg: Config) -> None:
+    if not 0.0 <= cfg.critic_dropout < 1.0:
+        _fail(cfg, "critic_dropout", "a number in [0, 1)")
+    _non_negative(cfg, "weight_decay", "grad_clip_norm", "target_policy_noise")
+    _positive(cfg, "target_noise_clip", "policy_delay")
 
 
 def _positive(cfg: Config, *names: str) -> None:

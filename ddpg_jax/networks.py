@@ -46,16 +46,36 @@ class Linear(nn.Module):
 
 
 class MLP(nn.Module):
-    """ReLU hidden layers, then a linear output layer."""
+    """ReLU hidden layers, then a linear output layer.
+
+    Each hidden layer is ``dense -> [dropout] -> [layer norm] -> ReLU`` (DroQ's order,
+    Hiraoka et al. 2022); layer norms are ``lnK`` beside ``fcK``, with torch's ε 1e-5 and
+    its two-pass variance. Dropout is active only when a ``dropout_key`` is given.
+    """
 
     hidden_sizes: Sequence[int]
     out_features: int
+    layer_norm: bool = False
+    dropout: float = 0.0
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, dropout_key: jax.Array | None = None) -> jax.Array:
         for i, width in enumerate(self.hidden_sizes):
-            x = nn.relu(Linear(width, name=f"fc{i + 1}")(x))
+            x = Linear(width, name=f"fc{i + 1}")(x)
+            if self.dropout and dropout_key is not None:
+                x = dropout(jax.random.fold_in(dropout_key, i), x, self.dropout)
+            if self.layer_norm:
+                x = nn.LayerNorm(epsilon=1e-5, use_fast_variance=False, dtype=x.dtype,
+                                 param_dtype=x.dtype, name=f"ln{i + 1}")(x)
+            x = nn.relu(x)
         return Linear(self.out_features, name=f"fc{len(self.hidden_sizes) + 1}")(x)
+
+
+def dropout(key: jax.Array, x: jax.Array, rate: float) -> jax.Array:
+    """Inverted dropout: each unit kept with probability ``1 - rate`` and scaled by
+    ``1 / (1 - rate)`` (as ``torch.nn.Dropout`` in training mode)."""
+    keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
+    return jnp.where(keep, x / (1.0 - rate), jnp.zeros_like(x))
 
 
 class Networks(NamedTuple):
@@ -65,7 +85,8 @@ class Networks(NamedTuple):
       actor_init: ``(key, obs: [obs_dim]) -> params``.
       actor: ``(params, obs: [..., obs_dim]) -> action: [..., act_dim]`` in [-1, 1].
       critic_init: ``(key, obs, act) -> params``.
-      critic: ``(params, obs: [..., obs_dim], act: [..., act_dim]) -> q: [...]``.
+      critic: ``(params, obs: [..., obs_dim], act: [..., act_dim], dropout_key=None) -> q: [...]``
+        (dropout, where the critic has it, only with a key).
     """
 
     actor_init: Any
@@ -74,16 +95,20 @@ class Networks(NamedTuple):
     critic: Any
 
 
-def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) -> Networks:
+def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
+                  critic_layer_norm: bool = False, critic_dropout: float = 0.0) -> Networks:
     """Builds the actor ``obs -> tanh(MLP(obs))`` and critic ``(obs, act) -> MLP([obs, act])``.
 
     Args:
       obs_dim: size of a flat observation.
       act_dim: size of a flat action.
       hidden_sizes: widths of the hidden layers (the tutorial: 256, 256).
+      critic_layer_norm: layer norm in the critic's hidden layers.
+      critic_dropout: dropout rate of the critic's hidden layers, applied where
+        ``critic(..., dropout_key=key)`` is called with a key (the updates).
     """
     actor_mlp = MLP(tuple(hidden_sizes), act_dim)
-    critic_mlp = MLP(tuple(hidden_sizes), 1)
+    critic_mlp = MLP(tuple(hidden_sizes), 1, layer_norm=critic_layer_norm, dropout=critic_dropout)
 
     def actor_init(key, dtype=jnp.float32):
         return actor_mlp.init(key, jnp.zeros((1, obs_dim), dtype))["params"]
@@ -94,8 +119,8 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) -> Ne
     def critic_init(key, dtype=jnp.float32):
         return critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["params"]
 
-    def critic(params, obs, act):
+    def critic(params, obs, act, dropout_key=None):
         x = jnp.concatenate([obs, act], axis=-1)
-        return critic_mlp.apply({"params": params}, x)[..., 0]
+        return critic_mlp.apply({"params": params}, x, dropout_key)[..., 0]
 
     return Networks(actor_init, actor, critic_init, critic)

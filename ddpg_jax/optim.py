@@ -57,3 +57,21 @@ def adam(learning_rate: float, b1: float = 0.9, b2: float = 0.999, eps: float = 
     """Adam (Kingma & Ba, 2015) as ``optax.adam(learning_rate)``, with accurate bias
     corrections in float32 (see the module docstring)."""
     return optax.chain(scale_by_adam(b1, b2, eps), optax.scale_by_learning_rate(learning_rate))
+
+
+def optimizer(learning_rate, weight_decay: float = 0.0, clip_norm: float = 0.0) -> optax.GradientTransformation:
+    """The networks' optimizer: ``adam(learning_rate)``, optionally with decoupled weight
+    decay (``optax.adamw``'s chain: Adam's step plus ``weight_decay · params``, both scaled
+    by the learning rate) and with the gradient clipped to ``clip_norm`` by its global norm
+    first (``optax.clip_by_global_norm``).
+
+    With both switches at 0 this is ``adam(learning_rate)`` itself: the same ops and state.
+    """
+    if not weight_decay and not clip_norm:
+        return adam(learning_rate)
+    parts = [optax.clip_by_global_norm(clip_norm)] if clip_norm else []
+    parts.append(scale_by_adam())
+    if weight_decay:
+        parts.append(optax.add_decayed_weights(weight_decay))
+    parts.append(optax.scale_by_learning_rate(learning_rate))
+    return optax.chain(*parts)

@@ -158,8 +158,10 @@ def test_run_dirs_evaluate_in_gymnasium(tmp_path, capsys):
     assert "--on-device --resume" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("changes", [{"buffer": "prioritized"}, {"n_step": 3}],
-                         ids=["prioritized", "3-step"])
+@pytest.mark.parametrize("changes", [{"buffer": "prioritized"}, {"n_step": 3},
+                                     {"twin_critics": True, "policy_delay": 2,
+                                      "target_policy_noise": 0.2}],
+                         ids=["prioritized", "3-step", "td3"])
 @pytest.mark.slow
 def test_buffers_and_n_step(changes):
     cfg = TINY.replace(total_steps=300, checkpoint_every=0, **changes)
@@ -170,6 +172,8 @@ def test_buffers_and_n_step(changes):
     assert (np.asarray(out.state.health) == 0).all()
     if cfg.buffer == "prioritized":  # priorities moved away from the initial maximum
         assert (np.asarray(out.state.buffer.max_priority) > 1).all()
+    if cfg.twin_critics:  # vmapped over the runs like every other part of the state
+        assert np.asarray(jax.tree.leaves(out.state.agent.critic2_params)[0]).shape[0] == len(SEEDS)
 
 
 @pytest.mark.slow
