@@ -119,6 +119,12 @@ class TrainStep(NamedTuple):
     noise: Noise
 
 
+def update_key(learn_key: jax.Array) -> jax.Array:
+    """The key of the update within a ``learn`` keyed with ``learn_key`` (which samples the
+    batch with ``learn_key`` itself)."""
+    return jax.random.fold_in(learn_key, 1)
+
+
 def learn(agent: Agent, buffer: Buffer, batch_size: int, per_eps: float, key: jax.Array,
           agent_state: AgentState, buffer_state: Any,
           hyper: Hyperparams | None = None) -> tuple[AgentState, UpdateInfo, BufferSample, jax.Array]:
@@ -131,7 +137,7 @@ def learn(agent: Agent, buffer: Buffer, batch_size: int, per_eps: float, key: ja
     """
     # agent_state.step, the updates done so far, drives the prioritized buffer's β.
     sample = buffer.sample(key, buffer_state, batch_size, agent_state.step, hyper)
-    agent_state, info = agent.update(jax.random.fold_in(key, 1), agent_state, sample.experience,
+    agent_state, info = agent.update(update_key(key), agent_state, sample.experience,
                                      sample.weights, hyper)
     return agent_state, info, sample, jnp.abs(info.td_error) + per_eps
 

@@ -45,7 +45,8 @@ RELATIVE = "rel = max|jax - torch| / max(max|torch|, tiny)"
 
 # AgentState fields -> the names the tables use.
 _GROUPS = {"actor_params": "actor", "critic_params": "critic", "actor_opt": "actor_adam",
-           "critic_opt": "critic_adam", "step": "updates"}
+           "critic_opt": "critic_adam", "step": "updates", "critic2_params": "critic2",
+           "critic2_opt": "critic2_adam"}
 
 
 class ParityError(RuntimeError):

@@ -3,8 +3,8 @@
 The JAX side is the host loop's protocol (``envs.step_env`` and the train step called
 with ``host_transition``) without evaluations or files. Its step is wrapped here, not changed:
 ``recording_step`` re-derives, from the state's key, the standard normal under the
-exploration noise and the warm-up uniform that the step drew, and takes the slots it
-learned from out of ``StepInfo``. The torch loop replays exactly those draws
+exploration noise and the warm-up uniform that the step drew (and the update's target
+smoothing normal), and takes the slots it learned from out of ``StepInfo``. The torch loop replays exactly those draws
 (``ReplayedDraws``), so the two runs can be compared episode by episode, and their final
 states and priorities too.
 """
@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from ddpg_jax.agent import target_noise_normal
 from ddpg_jax.config import Config
 from ddpg_jax.envs import make_env, step_env
 from ddpg_jax.parity.metrics import (
@@ -36,17 +37,21 @@ from ddpg_jax.train_step import (
     host_transition,
     step_keys,
     train_step_for,
+    update_key,
 )
 
 
 class Draws(NamedTuple):
     """The random numbers one step used: ``indices: [B]`` int32, the sampled buffer slots
     (-1 where no update ran); ``normal: [act_dim]``, the standard normal behind the
-    exploration noise; ``uniform: [act_dim]``, the warm-up action in [-1, 1)."""
+    exploration noise; ``uniform: [act_dim]``, the warm-up action in [-1, 1);
+    ``target_normal: [B, act_dim]``, the standard normal under the update's target policy
+    smoothing (drawn by the update only where the config smooths)."""
 
     indices: Any
     normal: Any
     uniform: Any
+    target_normal: Any = None
 
 
 def _action_draws(ts: TrainStep, act_key: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -65,12 +70,15 @@ def recording_step(ts: TrainStep):
     def first_action(state, obs):
         _, act_key = first_action_keys(state.key)
         state, action, info = ts.first_action(state, obs)
-        return state, action, Draws(info.indices, *_action_draws(ts, act_key))
+        no_update = jax.numpy.zeros((*info.indices.shape, ts.agent.act_dim), ts.agent.dtype)
+        return state, action, Draws(info.indices, *_action_draws(ts, act_key), no_update)
 
     def step(state, transition, policy_obs):
-        act_key = step_keys(state.key).act
+        keys = step_keys(state.key)
         state, action, info = ts.step(state, transition, policy_obs)
-        return state, action, Draws(info.indices, *_action_draws(ts, act_key))
+        target_normal = target_noise_normal(update_key(keys.learn), (*info.indices.shape, ts.agent.act_dim),
+                                            ts.agent.dtype)
+        return state, action, Draws(info.indices, *_action_draws(ts, keys.act), target_normal)
 
     return first_action, step
 
@@ -137,6 +145,9 @@ class ReplayedDraws:
         d = self.recorded[step]
         return (self.torch.from_numpy(d.normal).to(self.dtype),
                 self.torch.from_numpy(d.uniform).to(self.dtype))
+
+    def target_noise(self, step: int, shape: tuple[int, int]):
+        return self.torch.from_numpy(self.recorded[step].target_normal).to(self.dtype)
 
     def indices(self, step: int, buffer, batch_size: int):
         idx = self.recorded[step].indices

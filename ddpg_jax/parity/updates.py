@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.agent import AgentState
+from ddpg_jax.agent import AgentState, target_noise_normal
 from ddpg_jax.config import Config
 from ddpg_jax.envs import make_env, step_env
 from ddpg_jax.parity.metrics import (
@@ -36,7 +36,7 @@ from ddpg_jax.parity.metrics import (
 from ddpg_jax.replay import Transition, nstep
 from ddpg_jax.replay.prioritized import stratified_uniforms
 from ddpg_jax.replay.sum_tree import make_sum_tree
-from ddpg_jax.train_step import learn, train_step_for
+from ddpg_jax.train_step import learn, train_step_for, update_key
 
 
 @dataclasses.dataclass
@@ -218,6 +218,14 @@ class _Comparison:
                                           jnp.asarray(slots.numpy(), jnp.int32))
         return jax_td, prime_torch_priorities(self.ref, config.per_eps)
 
+    def target_noise(self, key):
+        """The standard normal under the update's target policy smoothing, as the JAX
+        update drew it from ``key`` (None without smoothing)."""
+        if not self.config.target_policy_noise:
+            return None
+        shape = (self.config.batch_size, self.ts.agent.act_dim)
+        return self.torch.from_numpy(np.array(target_noise_normal(update_key(key), shape, self.jdtype)))
+
     def update(self, k: int, key, compare: bool) -> None:
         """Update ``k`` on both sides; with ``compare``, record its quantities."""
         config, torch = self.config, self.torch
@@ -229,7 +237,7 @@ class _Comparison:
             u = stratified_uniforms(key, config.batch_size, self.jdtype)
             own = self.ref.replay_buffer.find(torch.from_numpy(np.array(u)))
             self.mismatches += int((own != slots).sum())
-        torch_info = self.ref.learn(slots)
+        torch_info = self.ref.learn(slots, self.target_noise(key))
         if not compare:
             return
         batch = self.ref.replay_buffer.sample(slots)  # learn changes priorities only

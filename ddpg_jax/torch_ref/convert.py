@@ -1,7 +1,8 @@
 """Weights and Adam states between the torch reference and the JAX agent, both ways.
 
 Layer ``fcK`` of a flax MLP holds ``kernel: [fan_in, fan_out]`` and ``bias: [fan_out]``;
-the torch module with the same layer holds ``fcK.weight = kernel.T`` and ``fcK.bias``.
+the torch module with the same layer holds ``fcK.weight = kernel.T`` and ``fcK.bias``. A
+layer norm ``lnK`` holds ``scale`` and ``bias``, torch's ``lnK.weight`` and ``lnK.bias``.
 An optax Adam state ``(ScaleByAdamState(count, mu, nu), EmptyState())`` corresponds to
 torch's per-parameter ``step``, ``exp_avg`` (= ``mu``) and ``exp_avg_sq`` (= ``nu``).
 With both converters, either implementation can start from the other's exact state.
@@ -29,7 +30,12 @@ Params = dict[str, dict[str, Any]]  # {"fc1": {"kernel", "bias"}, ...}
 
 
 def _layer_names(params: Params) -> list[str]:
-    return sorted(params, key=lambda name: int(name.removeprefix("fc")))
+    """``fc1, ln1, fc2, ...``: torch's parameter order (each layer's norm after it)."""
+    return sorted(params, key=lambda name: (int(name[2:]), name != f"fc{name[2:]}"))
+
+
+# flax's name of a torch parameter, per kind of layer (a dense kernel is transposed).
+_FLAX_NAMES = {"fc": {"weight": "kernel", "bias": "bias"}, "ln": {"weight": "scale", "bias": "bias"}}
 
 
 def _to_torch(x: Any, dtype: torch.dtype | None) -> torch.Tensor:
@@ -48,24 +54,23 @@ def _to_jax(t: torch.Tensor) -> jax.Array:
 
 
 def params_to_state_dict(params: Params, dtype: torch.dtype | None = None) -> OrderedDict:
-    """Flax params ``{"fcK": {"kernel", "bias"}}`` -> a torch state dict ``fcK.weight/bias``."""
+    """Flax params ``{"fcK": {"kernel", "bias"}, "lnK": {"scale", "bias"}}`` -> a torch
+    state dict ``fcK.weight/bias``, ``lnK.weight/bias``."""
     state_dict = OrderedDict()
     for name in _layer_names(params):
-        state_dict[f"{name}.weight"] = _to_torch(np.asarray(params[name]["kernel"]).T, dtype)
-        state_dict[f"{name}.bias"] = _to_torch(params[name]["bias"], dtype)
+        for kind, flax_name in _FLAX_NAMES[name[:2]].items():
+            value = np.asarray(params[name][flax_name])
+            state_dict[f"{name}.{kind}"] = _to_torch(value.T if flax_name == "kernel" else value, dtype)
     return state_dict
 
 
 def state_dict_to_params(state_dict: dict[str, torch.Tensor]) -> Params:
-    """A torch state dict ``fcK.weight/bias`` -> flax params (JAX arrays)."""
+    """A torch state dict ``fcK.weight/bias`` (and ``lnK.weight/bias``) -> flax params."""
     params: Params = {}
     for key, value in state_dict.items():
         name, kind = key.split(".")
-        layer = params.setdefault(name, {})
-        if kind == "weight":
-            layer["kernel"] = _to_jax(value.T)
-        else:
-            layer["bias"] = _to_jax(value)
+        flax_name = _FLAX_NAMES[name[:2]][kind]
+        params.setdefault(name, {})[flax_name] = _to_jax(value.T if flax_name == "kernel" else value)
     return {name: params[name] for name in _layer_names(params)}
 
 
@@ -95,8 +100,9 @@ def load_adam_state(optimizer: torch.optim.Adam, module: nn.Module, opt_state: A
     optimizer.load_state_dict({"state": state, "param_groups": optimizer.state_dict()["param_groups"]})
 
 
-def adam_state_from_torch(optimizer: torch.optim.Adam, module: nn.Module) -> tuple:
-    """``optimizer``'s state as optax.adam's ``(ScaleByAdamState, EmptyState)``.
+def adam_state_from_torch(optimizer: torch.optim.Adam, module: nn.Module, like: Any = None) -> tuple:
+    """``optimizer``'s state as optax.adam's ``(ScaleByAdamState, EmptyState)``, or, given
+    ``like`` (an optax chain's state), as ``like`` with its Adam state replaced.
 
     Before the first step torch holds no state: that is count 0 and zero moments.
     """
@@ -110,33 +116,46 @@ def adam_state_from_torch(optimizer: torch.optim.Adam, module: nn.Module) -> tup
         raise ValueError(f"parameters of one optimizer are at different steps {sorted(steps)}")
     count = jnp.asarray(steps.pop(), jnp.int32)
     adam = optax.ScaleByAdamState(count, state_dict_to_params(mu), state_dict_to_params(nu))
-    return (adam, optax.EmptyState())
+    if like is None:
+        return (adam, optax.EmptyState())
+    return tuple(adam if isinstance(part, optax.ScaleByAdamState) else part for part in like)
+
+
+def _modules(agent: DDPG) -> dict[str, nn.Module]:
+    """The agent's networks by the ``AgentState`` field that holds their parameters."""
+    modules = {"actor_params": agent.actor, "critic_params": agent.critic,
+               "actor_target": agent.actor_target, "critic_target": agent.critic_target}
+    if agent.critic2 is not None:
+        modules.update(critic2_params=agent.critic2, critic2_target=agent.critic2_target)
+    return modules
+
+
+def _optimizers(agent: DDPG) -> dict[str, tuple[torch.optim.Optimizer, nn.Module]]:
+    """The agent's optimizers (and the module each steps) by ``AgentState`` field."""
+    optimizers = {"actor_opt": (agent.actor_optimizer, agent.actor),
+                  "critic_opt": (agent.critic_optimizer, agent.critic)}
+    if agent.critic2 is not None:
+        optimizers["critic2_opt"] = (agent.critic2_optimizer, agent.critic2)
+    return optimizers
 
 
 def load_agent_state(agent: DDPG, state: AgentState) -> None:
     """Makes the torch ``agent`` an exact copy of the JAX ``state`` (networks, targets,
-    Adam states, update count), cast to the agent's dtype."""
-    for module, params in (
-        (agent.actor, state.actor_params),
-        (agent.critic, state.critic_params),
-        (agent.actor_target, state.actor_target),
-        (agent.critic_target, state.critic_target),
-    ):
-        module.load_state_dict(params_to_state_dict(params, agent.dtype))
-    load_adam_state(agent.actor_optimizer, agent.actor, state.actor_opt)
-    load_adam_state(agent.critic_optimizer, agent.critic, state.critic_opt)
+    Adam states, update count; the second critic's too), cast to the agent's dtype."""
+    for field, module in _modules(agent).items():
+        module.load_state_dict(params_to_state_dict(getattr(state, field), agent.dtype))
+    for field, (optimizer, module) in _optimizers(agent).items():
+        load_adam_state(optimizer, module, getattr(state, field))
     agent.updates = int(state.step)
 
 
-def agent_state_from_torch(agent: DDPG) -> AgentState:
+def agent_state_from_torch(agent: DDPG, like: AgentState | None = None) -> AgentState:
     """The torch ``agent``'s networks, targets, Adam states and update count as a JAX
-    ``AgentState`` (float64 needs ``jax_enable_x64``)."""
-    return AgentState(
-        actor_params=state_dict_to_params(agent.actor.state_dict()),
-        critic_params=state_dict_to_params(agent.critic.state_dict()),
-        actor_target=state_dict_to_params(agent.actor_target.state_dict()),
-        critic_target=state_dict_to_params(agent.critic_target.state_dict()),
-        actor_opt=adam_state_from_torch(agent.actor_optimizer, agent.actor),
-        critic_opt=adam_state_from_torch(agent.critic_optimizer, agent.critic),
-        step=jnp.asarray(agent.updates, jnp.int32),
-    )
+    ``AgentState`` (float64 needs ``jax_enable_x64``). ``like``, a JAX state of the same
+    config, gives the optimizer states their chain's structure (weight decay, clipping);
+    without it they are plain Adam's."""
+    parts = {field: state_dict_to_params(module.state_dict()) for field, module in _modules(agent).items()}
+    for field, (optimizer, module) in _optimizers(agent).items():
+        parts[field] = adam_state_from_torch(optimizer, module,
+                                             None if like is None else getattr(like, field))
+    return AgentState(step=jnp.asarray(agent.updates, jnp.int32), **parts)

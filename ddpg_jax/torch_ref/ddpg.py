@@ -10,6 +10,13 @@ With the tutorial's upgrades: an n-step batch bootstraps with its items' own ``�
 importance-weighted ``mean(w (Q - y)^2)``. ``learn(indices)`` is one step of the
 training loop around ``update``: read the slots, weigh them (β from the update count),
 update, and give the slots their new priorities ``|δ| + ε``.
+
+The config's switches, where torch has them cheaply: TD3's twin critics (a second
+critic, target and optimizer; the target is ``min(Q1', Q2')``), target policy smoothing
+(``update`` takes the standard normal under it, so a parity check can hand in JAX's),
+and the policy delay; the critic's layer norm; weight decay (``optim.AdamW``); gradient
+clipping by global norm (written out as optax's ``clip_by_global_norm``, which, unlike
+``clip_grad_norm_``, adds no 1e-6 to the norm). Critic dropout is not here.
 """
 
 from __future__ import annotations
@@ -46,14 +53,25 @@ class DDPG:
 
     def __init__(self, config: Config, state_dim: int, action_dim: int,
                  dtype: torch.dtype = torch.float32, seed: int | None = None):
+        if config.critic_dropout:
+            raise ValueError(f"critic_dropout={config.critic_dropout!r} is not in the torch "
+                             "reference; allowed: 0")
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed if seed is None else seed)
             self.actor = Actor(state_dim, action_dim, config.hidden_sizes).to(dtype)
-            self.critic = Critic(state_dim, action_dim, config.hidden_sizes).to(dtype)
+            self.critic = Critic(state_dim, action_dim, config.hidden_sizes,
+                                 config.critic_layer_norm).to(dtype)
+            self.critic2 = (Critic(state_dim, action_dim, config.hidden_sizes,
+                                   config.critic_layer_norm).to(dtype)
+                            if config.twin_critics else None)
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_target = copy.deepcopy(self.critic)
-        self.actor_optimizer = optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_optimizer = optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.critic2_target = copy.deepcopy(self.critic2)
+        self.weight_decay = config.weight_decay
+        self.actor_optimizer = self._optimizer(self.actor, config.actor_lr)
+        self.critic_optimizer = self._optimizer(self.critic, config.critic_lr)
+        self.critic2_optimizer = (self._optimizer(self.critic2, config.critic_lr)
+                                  if self.critic2 is not None else None)
 
         self.replay_buffer = make_replay_buffer(config, state_dim, action_dim, dtype)
         self.noise = make_noise(config, action_dim, dtype)
@@ -64,8 +82,17 @@ class DDPG:
         self.per_beta0 = config.per_beta0
         self.per_beta_steps = config.per_beta_steps
         self.per_eps = config.per_eps
+        self.grad_clip_norm = config.grad_clip_norm
+        self.target_policy_noise = config.target_policy_noise
+        self.target_noise_clip = config.target_noise_clip
+        self.policy_delay = config.policy_delay
         self.dtype = dtype
         self.updates = 0  # number of update() calls so far
+
+    def _optimizer(self, module: nn.Module, lr: float) -> optim.Optimizer:
+        if self.weight_decay:
+            return optim.AdamW(module.parameters(), lr=lr, weight_decay=self.weight_decay)
+        return optim.Adam(module.parameters(), lr=lr)
 
     @torch.no_grad()
     def act(self, state: np.ndarray) -> torch.Tensor:
@@ -73,65 +100,98 @@ class DDPG:
         state = torch.as_tensor(np.asarray(state), dtype=self.dtype).unsqueeze(0)
         return self.actor(state)[0]
 
-    def update(self, batch: Batch, weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """One DDPG update on ``batch``.
+    @torch.no_grad()
+    def target_q(self, batch: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
+        """``r + (1 - done) γ Q'(s', a')``, ``a' = μ'(s')`` (TD3: smoothed, and the smaller
+        of the two target critics): ``[B, 1]``."""
+        _, _, reward, next_state, done, gamma_n = batch
+        gamma = self.gamma if gamma_n is None else gamma_n
+        next_action = self.actor_target(next_state)
+        if self.target_policy_noise:
+            if target_noise is None:
+                target_noise = torch.randn_like(next_action)
+            noise = (target_noise * self.target_policy_noise).clamp(-self.target_noise_clip,
+                                                                    self.target_noise_clip)
+            next_action = (next_action + noise).clamp(-1.0, 1.0)
+        target_q = self.critic_target(next_state, next_action)
+        if self.critic2 is not None:
+            target_q = torch.min(target_q, self.critic2_target(next_state, next_action))
+        return reward + (1 - done) * gamma * target_q
+
+    def _step(self, optimizer: optim.Optimizer, module: nn.Module, loss: torch.Tensor) -> None:
+        optimizer.zero_grad()
+        loss.backward()
+        if self.grad_clip_norm:
+            _clip_by_global_norm(module.parameters(), self.grad_clip_norm)
+        optimizer.step()
+
+    def _critic_step(self, critic: nn.Module, optimizer: optim.Optimizer, batch: Batch,
+                     target_q: torch.Tensor, weights: torch.Tensor | None):
+        current_q = critic(batch.state, batch.action)
+        if weights is None:
+            critic_loss = F.mse_loss(current_q, target_q)
+        else:
+            critic_loss = (weights[:, None] * (current_q - target_q).pow(2)).mean()
+        self._step(optimizer, critic, critic_loss)
+        return critic_loss.detach(), current_q.detach()
+
+    def update(self, batch: Batch, weights: torch.Tensor | None = None,
+               target_noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """One DDPG update on ``batch`` (with TD3's changes where the config has them).
 
         Args:
           batch: B transitions (one-step, or n-step with ``gamma_n``).
           weights: ``[B]`` importance weights of the critic's squared errors (None: the
             plain mean, ``F.mse_loss``).
+          target_noise: ``[B, action_dim]`` standard normal under the target policy
+            smoothing (None: drawn with ``torch.randn``); unused without smoothing.
 
         Returns:
-          ``critic_loss``, ``actor_loss``, ``q_mean`` (scalars), ``target_q: [B, 1]``
-          (the critic's regression target) and ``td_error: [B, 1]`` (``target_q - Q``
-          before the critic's step), detached.
+          ``critic_loss`` (with twin critics, the mean of both), ``actor_loss``, ``q_mean``
+          (scalars), ``target_q: [B, 1]`` (the critics' regression target) and
+          ``td_error: [B, 1]`` (``target_q - Q`` before the critic's step), detached.
         """
-        state, action, reward, next_state, done, gamma_n = batch
-        gamma = self.gamma if gamma_n is None else gamma_n
+        target_q = self.target_q(batch, target_noise)
+        critic_loss, current_q = self._critic_step(self.critic, self.critic_optimizer, batch,
+                                                   target_q, weights)
+        if self.critic2 is not None:
+            critic2_loss, _ = self._critic_step(self.critic2, self.critic2_optimizer, batch,
+                                                target_q, weights)
+            critic_loss = 0.5 * (critic_loss + critic2_loss)
 
-        with torch.no_grad():
-            next_action = self.actor_target(next_state)
-            target_q = self.critic_target(next_state, next_action)
-            target_q = reward + (1 - done) * gamma * target_q
-
-        current_q = self.critic(state, action)
-        if weights is None:
-            critic_loss = F.mse_loss(current_q, target_q)
+        if (self.updates + 1) % self.policy_delay == 0:  # TD3's `total_it % policy_freq == 0`
+            actor_loss = -self.critic(batch.state, self.actor(batch.state)).mean()
+            self._step(self.actor_optimizer, self.actor, actor_loss)
+            _soft_update(self.critic, self.critic_target, self.tau)
+            if self.critic2 is not None:
+                _soft_update(self.critic2, self.critic2_target, self.tau)
+            _soft_update(self.actor, self.actor_target, self.tau)
         else:
-            critic_loss = (weights[:, None] * (current_q - target_q).pow(2)).mean()
-        self.critic_optimizer.zero_grad()
-        critic_loss.backward()
-        self.critic_optimizer.step()
-
-        actor_loss = -self.critic(state, self.actor(state)).mean()
-        self.actor_optimizer.zero_grad()
-        actor_loss.backward()
-        self.actor_optimizer.step()
-
-        _soft_update(self.critic, self.critic_target, self.tau)
-        _soft_update(self.actor, self.actor_target, self.tau)
+            with torch.no_grad():
+                actor_loss = -self.critic(batch.state, self.actor(batch.state)).mean()
         self.updates += 1
         return {
-            "critic_loss": critic_loss.detach(),
+            "critic_loss": critic_loss,
             "actor_loss": actor_loss.detach(),
-            "q_mean": current_q.detach().mean(),
+            "q_mean": current_q.mean(),
             "target_q": target_q,
-            "td_error": (target_q - current_q).detach(),
+            "td_error": target_q - current_q,
         }
 
-    def learn(self, indices: torch.Tensor) -> dict[str, torch.Tensor]:
+    def learn(self, indices: torch.Tensor,
+              target_noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Updates on the replay buffer's slots ``indices: [B]``; with prioritized replay,
-        weighs them first and sets their priorities after.
+        weighs them first and sets their priorities after. ``target_noise`` as ``update``'s.
 
         Returns:
           ``update``'s dict, plus ``weights: [B]`` (prioritized replay only).
         """
         batch = self.replay_buffer.sample(indices)
         if not isinstance(self.replay_buffer, PrioritizedReplayBuffer):
-            return self.update(batch)
+            return self.update(batch, target_noise=target_noise)
         beta = beta_by_updates(self.per_beta0, self.per_beta_steps, self.updates)
         weights = self.replay_buffer.weights(indices, beta)
-        info = self.update(batch, weights)
+        info = self.update(batch, weights, target_noise)
         self.replay_buffer.update_priorities(indices, info["td_error"][:, 0].abs() + self.per_eps)
         return {**info, "weights": weights}
 
@@ -140,3 +200,14 @@ class DDPG:
 def _soft_update(net: nn.Module, target: nn.Module, tau: float) -> None:
     for param, target_param in zip(net.parameters(), target.parameters(), strict=True):
         target_param.copy_(tau * param + (1 - tau) * target_param)
+
+
+@torch.no_grad()
+def _clip_by_global_norm(params, max_norm: float) -> None:
+    """optax's ``clip_by_global_norm``: each gradient ``g / ‖g‖ · max_norm`` where the
+    global norm ``‖g‖`` reaches ``max_norm``."""
+    grads = [p.grad for p in params if p.grad is not None]
+    norm = torch.sqrt(sum(torch.sum(g * g) for g in grads))
+    if not norm < max_norm:
+        for g in grads:
+            g.div_(norm).mul_(max_norm)

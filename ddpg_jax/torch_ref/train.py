@@ -39,6 +39,11 @@ class Draws(Protocol):
         uniform, or stratified by priority) for the update at ``step``."""
         ...
 
+    def target_noise(self, step: int, shape: tuple[int, int]) -> torch.Tensor:
+        """``shape = [batch_size, action_dim]`` N(0, 1) under the target policy smoothing
+        of the update at ``step`` (asked for only where the config smooths)."""
+        ...
+
 
 class TorchDraws:
     """The reference's own draws: one ``torch.Generator`` seeded from the run's seed."""
@@ -56,6 +61,9 @@ class TorchDraws:
 
     def indices(self, step: int, buffer, batch_size: int) -> torch.Tensor:
         return buffer.draw(self.generator, batch_size)
+
+    def target_noise(self, step: int, shape: tuple[int, int]) -> torch.Tensor:
+        return torch.randn(shape, generator=self.generator, dtype=self.dtype)
 
 
 class TrainResult(NamedTuple):
@@ -122,7 +130,10 @@ def train(
             done = out.terminated or (out.truncated and not config.bootstrap_on_truncation)
             buffer.push(state, a, out.reward, out.next_obs, done, episode_end=out.done)
             if buffer.can_sample(config.learning_starts):
-                losses = agent.learn(draws.indices(t, buffer, config.batch_size))
+                indices = draws.indices(t, buffer, config.batch_size)
+                target_noise = (draws.target_noise(t, (config.batch_size, action_dim))
+                                if config.target_policy_noise else None)
+                losses = agent.learn(indices, target_noise)
             if out.done:
                 episode_returns.append(episode_return)
                 episode_return = 0.0
