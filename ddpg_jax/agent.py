@@ -16,7 +16,11 @@ regressed on ``y = r + discount · min(Q1', Q2')``, the actor following critic 1
 ``target_policy_noise`` (``μ'(s')`` smoothed by clipped Gaussian noise) and
 ``policy_delay`` (the actor's step and the soft target updates on every d-th update
 only); ``critic_dropout`` and ``critic_layer_norm`` change the critic (networks.py),
-``weight_decay`` and ``grad_clip_norm`` the optimizer (optim.py).
+``weight_decay`` and ``grad_clip_norm`` the optimizer (optim.py). ``batch_norm`` adds
+Lillicrap et al.'s batch norms: every pass of an update normalises with the batch's
+statistics, the critic's and actor's steps keep the running ones they produce
+(``AgentState.batch_stats``; the targets' follow by Polyak averaging), and acting and
+the targets use the running ones: ``act(policy_of(state), obs)``.
 """
 
 from __future__ import annotations
@@ -35,10 +39,22 @@ from ddpg_jax.optim import optimizer as make_optimizer
 from ddpg_jax.replay.base import Batch
 
 
+class BatchStats(NamedTuple):
+    """The running batch-norm statistics of each network (``{"bnK": {"mean", "var"}}``);
+    the targets' follow the online ones by Polyak averaging, as their parameters do."""
+
+    actor: Any
+    critic: Any
+    actor_target: Any
+    critic_target: Any
+    critic2: Any = None
+    critic2_target: Any = None
+
+
 class AgentState(NamedTuple):
     """Everything the update changes. The ``critic2_*`` parts exist with
-    ``twin_critics`` only (None, an empty pytree, otherwise: the plain state's leaves
-    and key paths are unchanged)."""
+    ``twin_critics`` only, ``batch_stats`` with ``batch_norm`` only (None, an empty
+    pytree, otherwise: the plain state's leaves and key paths are unchanged)."""
 
     actor_params: Any
     critic_params: Any
@@ -50,6 +66,14 @@ class AgentState(NamedTuple):
     critic2_params: Any = None
     critic2_target: Any = None
     critic2_opt: optax.OptState | None = None
+    batch_stats: BatchStats | None = None
+
+
+class Policy(NamedTuple):
+    """What acting needs with batch norms: the actor's parameters and running statistics."""
+
+    params: Any
+    stats: Any
 
 
 class UpdateInfo(NamedTuple):
@@ -94,9 +118,11 @@ def smoothed(action: jax.Array, normal: jax.Array, sigma: float, noise_clip: flo
 
 
 class Agent(NamedTuple):
-    """``init(key) -> AgentState``; ``act(actor_params, obs) -> action in [-1, 1]``;
-    ``update(key, state, batch, weights) -> (state, UpdateInfo)``. The sizes and dtype
-    are static fields (the train step builds its buffer's example item from them)."""
+    """``init(key) -> AgentState``; ``act(policy, obs) -> action in [-1, 1]``, where
+    ``policy = policy_of(state)`` (the actor's parameters, or a ``Policy`` with its batch
+    norms' running statistics); ``update(key, state, batch, weights) -> (state,
+    UpdateInfo)``. The sizes and dtype are static fields (the train step builds its
+    buffer's example item from them)."""
 
     init: Callable[[jax.Array], AgentState]
     act: Callable[[Any, jax.Array], jax.Array]
@@ -105,12 +131,18 @@ class Agent(NamedTuple):
     obs_dim: int
     act_dim: int
     dtype: Any
+    policy_of: Callable[[AgentState], Any]
 
 
 def polyak(new: Any, old: Any, hyper: Hyperparams) -> Any:
     """The soft target update ``τ · new + (1 - τ) · old`` (as ``optax.incremental_update``,
     with ``1 - τ`` from the host)."""
     return jax.tree.map(lambda n, o: hyper.tau * n + hyper.tau_complement * o, new, old)
+
+
+def _copy(tree: Any) -> Any:
+    # Separate buffers: a donated state must not hold one buffer twice.
+    return jax.tree.map(jnp.copy, tree)
 
 
 def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Agent:
@@ -128,9 +160,9 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     """
     nets = make_networks(obs_dim, act_dim, config.hidden_sizes,
                          critic_layer_norm=config.critic_layer_norm,
-                         critic_dropout=config.critic_dropout)
+                         critic_dropout=config.critic_dropout, batch_norm=config.batch_norm)
     defaults = hyperparams_of(config, dtype)
-    twin, delay = config.twin_critics, config.policy_delay
+    twin, delay, batch_norm = config.twin_critics, config.policy_delay, config.batch_norm
     sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
 
@@ -142,7 +174,12 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     def init_critic(key: jax.Array) -> tuple[Any, Any, optax.OptState]:
         params = nets.critic_init(key, dtype)
         # The tutorial's copy.deepcopy: targets start equal to the online networks.
-        return params, jax.tree.map(jnp.copy, params), optimizer(config.critic_lr).init(params)
+        return params, _copy(params), optimizer(config.critic_lr).init(params)
+
+    def init_stats() -> BatchStats:
+        actor_stats, critic_stats = nets.stats_init(dtype)
+        return BatchStats(actor_stats, critic_stats, _copy(actor_stats), _copy(critic_stats),
+                          *((_copy(critic_stats), _copy(critic_stats)) if twin else ()))
 
     def init(key: jax.Array) -> AgentState:
         actor_key, critic_key = jax.random.split(key)
@@ -151,7 +188,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         state = AgentState(
             actor_params=actor_params,
             critic_params=critic_params,
-            actor_target=jax.tree.map(jnp.copy, actor_params),
+            actor_target=_copy(actor_params),
             critic_target=critic_target,
             actor_opt=optimizer(config.actor_lr).init(actor_params),
             critic_opt=critic_opt,
@@ -161,44 +198,61 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
             critic2_params, critic2_target, critic2_opt = init_critic(jax.random.fold_in(key, 2))
             state = state._replace(critic2_params=critic2_params, critic2_target=critic2_target,
                                    critic2_opt=critic2_opt)
+        if batch_norm:
+            state = state._replace(batch_stats=init_stats())
         return state
 
-    def act(actor_params, obs: jax.Array) -> jax.Array:
-        return nets.actor(actor_params, obs)
+    def stats(state: AgentState, name: str) -> Any:
+        """A network's running statistics (None without batch norms)."""
+        return None if state.batch_stats is None else getattr(state.batch_stats, name)
+
+    def policy_of(state: AgentState) -> Any:
+        return Policy(state.actor_params, state.batch_stats.actor) if batch_norm else state.actor_params
+
+    def act(policy, obs: jax.Array) -> jax.Array:
+        return nets.actor(policy.params, obs, policy.stats) if batch_norm else nets.actor(policy, obs)
 
     def critic_loss_fn(critic_params, batch: Batch, target: jax.Array, weights: jax.Array,
-                       dropout_key=None):
-        q = nets.critic(critic_params, batch.obs, batch.action, dropout_key)
+                       dropout_key, critic_stats):
+        q, critic_stats = nets.critic_batch(critic_params, batch.obs, batch.action, critic_stats,
+                                            dropout_key)
         td_error = target - q
         loss = jnp.mean(weights * jnp.square(td_error))
-        return loss, (q, td_error)
+        return loss, (q, td_error, critic_stats)
 
-    def actor_loss_fn(actor_params, critic_params, obs: jax.Array, dropout_key=None):
-        return -jnp.mean(nets.critic(critic_params, obs, nets.actor(actor_params, obs), dropout_key))
+    def actor_loss_fn(actor_params, critic_params, obs: jax.Array, dropout_key, actor_stats,
+                      critic_stats):
+        # Both networks in batch statistics, as in the updates; the critic's are not kept.
+        action, actor_stats = nets.actor_batch(actor_params, obs, actor_stats)
+        q, _ = nets.critic_batch(critic_params, obs, action, critic_stats, dropout_key)
+        return -jnp.mean(q), actor_stats
 
     def td_target(state: AgentState, batch: Batch, keys: UpdateKeys | None) -> jax.Array:
         """``y = r + discount · Q'(s', μ'(s'))``; TD3's switches smooth ``μ'(s')`` and take
         the smaller of the two target critics."""
-        next_action = nets.actor(state.actor_target, batch.next_obs)
+        next_action = nets.actor(state.actor_target, batch.next_obs, stats(state, "actor_target"))
         if sigma:
             normal = jax.random.normal(keys.target_noise, next_action.shape, next_action.dtype)
             next_action = smoothed(next_action, normal, sigma, noise_clip)
-        next_q = nets.critic(state.critic_target, batch.next_obs, next_action)
+        next_q = nets.critic(state.critic_target, batch.next_obs, next_action,
+                             stats=stats(state, "critic_target"))
         if twin:
-            next_q = jnp.minimum(next_q, nets.critic(state.critic2_target, batch.next_obs, next_action))
+            next_q = jnp.minimum(next_q, nets.critic(state.critic2_target, batch.next_obs, next_action,
+                                                     stats=stats(state, "critic2_target")))
         return jax.lax.stop_gradient(batch.reward + batch.discount * next_q)
 
-    def critic_step(params, opt_state, batch, target, weights, lr, dropout_key):
-        """One optimizer step of a critic: ``(params, opt_state, loss, q, td_error)``."""
-        (loss, (q, td_error)), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
-            params, batch, target, weights, dropout_key)
+    def critic_step(params, opt_state, batch, target, weights, lr, dropout_key, critic_stats):
+        """One optimizer step of a critic: ``(params, opt_state, loss, q, td_error, stats)``."""
+        (loss, (q, td_error, critic_stats)), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
+            params, batch, target, weights, dropout_key, critic_stats)
         updates, opt_state = optimizer(lr).update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss, q, td_error
+        return optax.apply_updates(params, updates), opt_state, loss, q, td_error, critic_stats
 
     def policy_step(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
         """The actor's step through the updated critic 1, then the soft target updates."""
-        actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(
-            state.actor_params, state.critic_params, obs, dropout_key)
+        (actor_loss, actor_stats), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(
+            state.actor_params, state.critic_params, obs, dropout_key, stats(state, "actor"),
+            stats(state, "critic"))
         actor_updates, actor_opt = optimizer(hyper.actor_lr).update(
             actor_grads, state.actor_opt, state.actor_params)
         actor_params = optax.apply_updates(state.actor_params, actor_updates)
@@ -211,11 +265,24 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         if twin:
             state = state._replace(
                 critic2_target=polyak(state.critic2_params, state.critic2_target, hyper))
+        if batch_norm:
+            state = state._replace(batch_stats=updated_target_stats(state.batch_stats, actor_stats, hyper))
         return state, actor_loss
+
+    def updated_target_stats(old: BatchStats, actor_stats, hyper: Hyperparams) -> BatchStats:
+        """The actor's new running statistics, and every target's Polyak step toward its
+        online network's."""
+        new = old._replace(actor=actor_stats, actor_target=polyak(actor_stats, old.actor_target, hyper),
+                           critic_target=polyak(old.critic, old.critic_target, hyper))
+        if twin:
+            new = new._replace(critic2_target=polyak(old.critic2, old.critic2_target, hyper))
+        return new
 
     def policy_hold(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
         """A delayed update's turn without the actor's step: the actor's loss only."""
-        return state, actor_loss_fn(state.actor_params, state.critic_params, obs, dropout_key)
+        actor_loss, _ = actor_loss_fn(state.actor_params, state.critic_params, obs, dropout_key,
+                                      stats(state, "actor"), stats(state, "critic"))
+        return state, actor_loss
 
     def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None,
                hyper: Hyperparams | None = None):
@@ -240,14 +307,19 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         if weights is None:
             weights = jnp.ones_like(batch.reward)
         target = td_target(state, batch, keys)
-        critic_params, critic_opt, critic_loss, q, td_error = critic_step(
-            state.critic_params, state.critic_opt, batch, target, weights, hyper.critic_lr, keys.critic)
+        critic_params, critic_opt, critic_loss, q, td_error, critic_stats = critic_step(
+            state.critic_params, state.critic_opt, batch, target, weights, hyper.critic_lr, keys.critic,
+            stats(state, "critic"))
         state = state._replace(critic_params=critic_params, critic_opt=critic_opt)
+        if batch_norm:
+            state = state._replace(batch_stats=state.batch_stats._replace(critic=critic_stats))
         if twin:
-            critic2_params, critic2_opt, critic2_loss, _, _ = critic_step(
+            critic2_params, critic2_opt, critic2_loss, _, _, critic2_stats = critic_step(
                 state.critic2_params, state.critic2_opt, batch, target, weights, hyper.critic_lr,
-                keys.critic2)
+                keys.critic2, stats(state, "critic2"))
             state = state._replace(critic2_params=critic2_params, critic2_opt=critic2_opt)
+            if batch_norm:
+                state = state._replace(batch_stats=state.batch_stats._replace(critic2=critic2_stats))
             critic_loss = 0.5 * (critic_loss + critic2_loss)
         if delay > 1:
             # TD3's `total_it % policy_freq == 0`, counting this update.
@@ -258,4 +330,4 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         info = UpdateInfo(critic_loss, actor_loss, jnp.mean(q), target, td_error)
         return state._replace(step=state.step + 1), info
 
-    return Agent(init, act, update, nets, obs_dim, act_dim, dtype)
+    return Agent(init, act, update, nets, obs_dim, act_dim, dtype, policy_of)

@@ -108,6 +108,8 @@ class Config:
     """Decoupled weight decay of both networks (AdamW, Loshchilov & Hutter 2019; 0: plain Adam)."""
     grad_clip_norm: float = 0.0
     """Clip each network's gradient to this global norm before Adam (0: off)."""
+    batch_norm: bool = False
+    """Batch normalisation as Lillicrap et al.: the actor's input and hidden layers, the critic's observation input; batch statistics in updates, running ones (in the checkpoint) when acting."""
     twin_critics: bool = False
     """TD3's clipped double Q (Fujimoto et al. 2018): two critics, targets from the smaller target Q; the actor follows critic 1."""
     target_policy_noise: float = 0.0

@@ -236,7 +236,7 @@ class _Run:
         return out.done
 
     def policy(self, obs: np.ndarray) -> jax.Array:
-        return self.act(self.state.agent.actor_params, obs)
+        return self.act(self.ts.agent.policy_of(self.state.agent), obs)
 
     def evaluate(self, step: int) -> None:
         t0 = time.perf_counter()

@@ -48,20 +48,32 @@ class Linear(nn.Module):
 class MLP(nn.Module):
     """ReLU hidden layers, then a linear output layer.
 
-    Each hidden layer is ``dense -> [dropout] -> [layer norm] -> ReLU`` (DroQ's order,
-    Hiraoka et al. 2022); layer norms are ``lnK`` beside ``fcK``, with torch's ε 1e-5 and
-    its two-pass variance. Dropout is active only when a ``dropout_key`` is given.
+    Each hidden layer is ``dense -> [batch norm] -> [dropout] -> [layer norm] -> ReLU``
+    (dropout then layer norm is DroQ's order, Hiraoka et al. 2022); layer norms are
+    ``lnK`` beside ``fcK``, with torch's ε 1e-5 and its two-pass variance. Dropout is
+    active only when a ``dropout_key`` is given. Batch norms (Ioffe & Szegedy 2015) are
+    ``bnK`` after ``fcK``, and ``bn0`` over the first ``norm_inputs`` input features; they
+    use the batch's statistics when ``train`` (updating the running ones, momentum 0.99),
+    the running ones otherwise.
     """
 
     hidden_sizes: Sequence[int]
     out_features: int
     layer_norm: bool = False
     dropout: float = 0.0
+    batch_norm: bool = False
+    norm_inputs: int = 0
 
     @nn.compact
-    def __call__(self, x: jax.Array, dropout_key: jax.Array | None = None) -> jax.Array:
+    def __call__(self, x: jax.Array, dropout_key: jax.Array | None = None,
+                 train: bool = False) -> jax.Array:
+        if self.norm_inputs:
+            head = _batch_norm("bn0", train, x.dtype)(x[..., :self.norm_inputs])
+            x = jnp.concatenate([head, x[..., self.norm_inputs:]], axis=-1)
         for i, width in enumerate(self.hidden_sizes):
             x = Linear(width, name=f"fc{i + 1}")(x)
+            if self.batch_norm:
+                x = _batch_norm(f"bn{i + 1}", train, x.dtype)(x)
             if self.dropout and dropout_key is not None:
                 x = dropout(jax.random.fold_in(dropout_key, i), x, self.dropout)
             if self.layer_norm:
@@ -69,6 +81,12 @@ class MLP(nn.Module):
                                  param_dtype=x.dtype, name=f"ln{i + 1}")(x)
             x = nn.relu(x)
         return Linear(self.out_features, name=f"fc{len(self.hidden_sizes) + 1}")(x)
+
+
+def _batch_norm(name: str, train: bool, dtype) -> nn.BatchNorm:
+    """A batch norm of the enclosing module (``stats_init`` casts its statistics to ``dtype``)."""
+    return nn.BatchNorm(use_running_average=not train, momentum=0.99, epsilon=1e-5,
+                        use_fast_variance=False, dtype=dtype, param_dtype=dtype, name=name)
 
 
 def dropout(key: jax.Array, x: jax.Array, rate: float) -> jax.Array:
@@ -81,22 +99,35 @@ def dropout(key: jax.Array, x: jax.Array, rate: float) -> jax.Array:
 class Networks(NamedTuple):
     """Pure functions of the actor and the critic.
 
+    Where a network has batch norms, ``stats`` (its running statistics) is required by
+    ``actor``/``critic`` (which use them) and by ``actor_batch``/``critic_batch`` (which
+    normalise with the batch's statistics and return the updated running ones); without
+    batch norms ``stats`` is None and the ``*_batch`` functions return None for it.
+
     Attributes:
-      actor_init: ``(key, obs: [obs_dim]) -> params``.
-      actor: ``(params, obs: [..., obs_dim]) -> action: [..., act_dim]`` in [-1, 1].
-      critic_init: ``(key, obs, act) -> params``.
-      critic: ``(params, obs: [..., obs_dim], act: [..., act_dim], dropout_key=None) -> q: [...]``
-        (dropout, where the critic has it, only with a key).
+      actor_init: ``(key, dtype) -> params``.
+      actor: ``(params, obs: [..., obs_dim], stats=None) -> action: [..., act_dim]`` in [-1, 1].
+      critic_init: ``(key, dtype) -> params``.
+      critic: ``(params, obs: [..., obs_dim], act: [..., act_dim], dropout_key=None,
+        stats=None) -> q: [...]`` (dropout, where the critic has it, only with a key).
+      stats_init: ``(dtype) -> (actor_stats, critic_stats)``, the initial running
+        statistics (mean 0, variance 1; None for a network without batch norms).
+      actor_batch: ``(params, obs: [B, obs_dim], stats) -> (action, stats)``.
+      critic_batch: ``(params, obs: [B, obs_dim], act, stats, dropout_key=None) -> (q, stats)``.
     """
 
     actor_init: Any
     actor: Any
     critic_init: Any
     critic: Any
+    stats_init: Any = None
+    actor_batch: Any = None
+    critic_batch: Any = None
 
 
 def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
-                  critic_layer_norm: bool = False, critic_dropout: float = 0.0) -> Networks:
+                  critic_layer_norm: bool = False, critic_dropout: float = 0.0,
+                  batch_norm: bool = False) -> Networks:
     """Builds the actor ``obs -> tanh(MLP(obs))`` and critic ``(obs, act) -> MLP([obs, act])``.
 
     Args:
@@ -106,21 +137,49 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
       critic_layer_norm: layer norm in the critic's hidden layers.
       critic_dropout: dropout rate of the critic's hidden layers, applied where
         ``critic(..., dropout_key=key)`` is called with a key (the updates).
+      batch_norm: Lillicrap et al.'s batch norms: on the actor's input and hidden layers,
+        and on the critic's layers before the action joins (here: its observation input).
     """
-    actor_mlp = MLP(tuple(hidden_sizes), act_dim)
-    critic_mlp = MLP(tuple(hidden_sizes), 1, layer_norm=critic_layer_norm, dropout=critic_dropout)
+    actor_mlp = MLP(tuple(hidden_sizes), act_dim, batch_norm=batch_norm,
+                    norm_inputs=obs_dim if batch_norm else 0)
+    critic_mlp = MLP(tuple(hidden_sizes), 1, layer_norm=critic_layer_norm, dropout=critic_dropout,
+                     norm_inputs=obs_dim if batch_norm else 0)
+
+    def variables(params, stats):
+        return {"params": params} if stats is None else {"params": params, "batch_stats": stats}
 
     def actor_init(key, dtype=jnp.float32):
         return actor_mlp.init(key, jnp.zeros((1, obs_dim), dtype))["params"]
 
-    def actor(params, obs):
-        return jnp.tanh(actor_mlp.apply({"params": params}, obs))
+    def actor(params, obs, stats=None):
+        return jnp.tanh(actor_mlp.apply(variables(params, stats), obs))
 
     def critic_init(key, dtype=jnp.float32):
         return critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["params"]
 
-    def critic(params, obs, act, dropout_key=None):
+    def critic(params, obs, act, dropout_key=None, stats=None):
         x = jnp.concatenate([obs, act], axis=-1)
-        return critic_mlp.apply({"params": params}, x, dropout_key)[..., 0]
+        return critic_mlp.apply(variables(params, stats), x, dropout_key)[..., 0]
 
-    return Networks(actor_init, actor, critic_init, critic)
+    def stats_init(dtype=jnp.float32):
+        if not batch_norm:
+            return None, None
+        key = jax.random.PRNGKey(0)  # the statistics start at (0, 1) whatever the key
+        cast = lambda tree: jax.tree.map(lambda x: x.astype(dtype), tree)  # noqa: E731
+        return (cast(actor_mlp.init(key, jnp.zeros((1, obs_dim), dtype))["batch_stats"]),
+                cast(critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["batch_stats"]))
+
+    def actor_batch(params, obs, stats):
+        if stats is None:
+            return actor(params, obs), None
+        out, new = actor_mlp.apply(variables(params, stats), obs, None, True, mutable=["batch_stats"])
+        return jnp.tanh(out), new["batch_stats"]
+
+    def critic_batch(params, obs, act, stats, dropout_key=None):
+        if stats is None:
+            return critic(params, obs, act, dropout_key), None
+        x = jnp.concatenate([obs, act], axis=-1)
+        q, new = critic_mlp.apply(variables(params, stats), x, dropout_key, True, mutable=["batch_stats"])
+        return q[..., 0], new["batch_stats"]
+
+    return Networks(actor_init, actor, critic_init, critic, stats_init, actor_batch, critic_batch)

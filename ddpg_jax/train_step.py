@@ -197,10 +197,10 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
             hyper=jax.tree.map(lambda x: jnp.asarray(x, dtype), hyper),
         )
 
-    def explore(key, actor_params, obs, noise_state, env_steps, hyper):
+    def explore(key, policy_params, obs, noise_state, env_steps, hyper):
         keys = act_keys(key)
         eps, noise_state = noise.sample(keys.noise, noise_state, hyper)
-        policy = jnp.clip(agent.act(actor_params, obs) + eps, -1.0, 1.0)
+        policy = jnp.clip(agent.act(policy_params, obs) + eps, -1.0, 1.0)
         uniform = jax.random.uniform(keys.uniform, policy.shape, policy.dtype, -1.0, 1.0)
         return jnp.where(env_steps < warmup_steps, uniform, policy), noise_state
 
@@ -208,7 +208,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
         """The action for the first observation of the run (nothing to add or learn yet)."""
         key, act_key = first_action_keys(state.key)
         noise_state = noise.reset(state.noise)
-        action, noise_state = explore(act_key, state.agent.actor_params, jnp.asarray(obs, dtype),
+        action, noise_state = explore(act_key, agent.policy_of(state.agent), jnp.asarray(obs, dtype),
                                       noise_state, state.env_steps, state.hyper)
         zero = jnp.zeros((), dtype)
         return state._replace(noise=noise_state, key=key), action, StepInfo(zero, zero, zero, no_slots)
@@ -249,7 +249,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
             buffer_state = buffer.set_priorities(buffer_state, info.indices, priorities, state.hyper)
         episode_start = item.episode_end > 0
         noise_state = jnp.where(episode_start, noise.reset(state.noise), state.noise)
-        action, noise_state = explore(keys.act, agent_state.actor_params,
+        action, noise_state = explore(keys.act, agent.policy_of(agent_state),
                                       jnp.asarray(policy_obs, dtype), noise_state, env_steps, state.hyper)
         # One small vector op, so the watch adds a single fusion to the step.
         finite = jnp.stack([jnp.isfinite(info.critic_loss), jnp.isfinite(info.actor_loss),

@@ -160,7 +160,7 @@ def test_run_dirs_evaluate_in_gymnasium(tmp_path, capsys):
 
 @pytest.mark.parametrize("changes", [{"buffer": "prioritized"}, {"n_step": 3},
                                      {"twin_critics": True, "policy_delay": 2,
-                                      "target_policy_noise": 0.2}],
+                                      "target_policy_noise": 0.2, "batch_norm": True}],
                          ids=["prioritized", "3-step", "td3"])
 @pytest.mark.slow
 def test_buffers_and_n_step(changes):

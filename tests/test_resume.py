@@ -394,16 +394,18 @@ def test_prioritized_nstep_stop_and_resume_is_bitwise_identical(tmp_path):
 
 @pytest.mark.slow
 def test_td3_switches_stop_and_resume_is_bitwise_identical(tmp_path):
-    """A state with a second critic, its target and optimizer (and the optimizer chains of
-    weight decay and clipping) checkpoints, loads and resumes exactly."""
+    """A state with a second critic, its target and optimizer, the batch norms' running
+    statistics (and the optimizer chains of weight decay and clipping) checkpoints, loads
+    and resumes exactly."""
     config = CONFIG.replace(twin_critics=True, target_policy_noise=0.2, policy_delay=2,
                             critic_dropout=0.1, critic_layer_norm=True, weight_decay=1e-3,
-                            grad_clip_norm=10.0)
+                            grad_clip_norm=10.0, batch_norm=True)
     train(config, tmp_path / "straight", quiet=True)
     train(config.replace(total_steps=700), tmp_path / "resumed", quiet=True)
     train(config, tmp_path / "resumed", resume=True, quiet=True)
     assert_same_run(tmp_path / "straight", tmp_path / "resumed")
     names = _arrays(list_checkpoints(tmp_path / "straight" / "checkpoints")[-1][1])
-    assert any(k.startswith("['state'].agent.critic2_opt") for k in names), sorted(names)[:5]
+    for part in ("critic2_opt", "batch_stats.critic2_target"):
+        assert any(k.startswith(f"['state'].agent.{part}") for k in names), sorted(names)[:5]
     loaded_config, _, state = load_run(tmp_path / "straight")
     assert loaded_config == config and state.agent.critic2_target is not None

@@ -50,6 +50,7 @@ def _same(a, b) -> bool:
     ("policy_delay", 0, "> 0"),
     ("twin_critics", 1, "true or false"),
     ("critic_layer_norm", "yes", "true or false"),
+    ("batch_norm", 0, "true or false"),
 ])
 def test_bad_switch_names_field_value_and_allowed(field, value, allowed):
     with pytest.raises(ValueError, match=f"{field}=.* is invalid; allowed: .*{re.escape(allowed)}"):
@@ -60,7 +61,7 @@ def test_switches_default_off():
     config = Config()
     assert (config.critic_dropout, config.weight_decay, config.grad_clip_norm,
             config.target_policy_noise, config.policy_delay) == (0.0, 0.0, 0.0, 0.0, 1)
-    assert not (config.critic_layer_norm or config.twin_critics)
+    assert not (config.critic_layer_norm or config.twin_critics or config.batch_norm)
     changed = config.replace(twin_critics=True, policy_delay=2, critic_dropout=0.1)
     assert Config.from_dict(changed.to_dict()) == changed
 
@@ -199,3 +200,37 @@ def test_update_is_the_same_jit_and_vmap(changes):
     np.testing.assert_allclose(vinfo.critic_loss[1], jinfo.critic_loss, rtol=1e-5)
     for got, want in zip(jax.tree.leaves(vmapped), jax.tree.leaves(jitted), strict=True):
         np.testing.assert_allclose(np.asarray(got)[1], want, rtol=1e-4, atol=1e-6)
+
+
+def test_batch_norm_statistics_in_updates_running_ones_when_acting():
+    config, agent, state = _agent(batch_norm=True)
+    stats = state.batch_stats
+    assert sorted(stats.actor) == ["bn0", "bn1", "bn2"] and sorted(stats.critic) == ["bn0"]
+    assert sorted(state.critic_params) == ["bn0", "fc1", "fc2", "fc3"]
+    np.testing.assert_array_equal(stats.actor["bn0"]["var"], np.ones(3))
+    batch = _batch()
+    new, info = jax.jit(agent.update)(KEY, state, batch)
+    assert np.isfinite(float(info.critic_loss)) and np.isfinite(float(info.actor_loss))
+    # The running statistics move toward the batch's (momentum 0.99) ...
+    mean = np.asarray(batch.obs).mean(0)
+    np.testing.assert_allclose(new.batch_stats.actor["bn0"]["mean"], 0.01 * mean, rtol=1e-5)
+    np.testing.assert_allclose(new.batch_stats.critic["bn0"]["mean"], 0.01 * mean, rtol=1e-5)
+    # ... and the targets' follow them by Polyak averaging.
+    np.testing.assert_allclose(new.batch_stats.actor_target["bn0"]["mean"],
+                               config.tau * 0.01 * mean, rtol=1e-4)
+    # Acting uses the running statistics: one observation, no batch needed.
+    policy = agent.policy_of(new)
+    one = agent.act(policy, batch.obs[0])
+    np.testing.assert_array_equal(one, agent.networks.actor(new.actor_params, batch.obs[0],
+                                                            new.batch_stats.actor))
+    batch_mode, _ = agent.networks.actor_batch(new.actor_params, batch.obs, new.batch_stats.actor)
+    assert not np.allclose(agent.act(policy, batch.obs), batch_mode)
+
+
+def test_batch_norm_with_twin_critics_and_delay():
+    _, agent, state = _agent(batch_norm=True, twin_critics=True, policy_delay=2)
+    new, _ = jax.jit(agent.update)(KEY, state, _batch())
+    assert not _same(new.batch_stats.critic2, state.batch_stats.critic2)
+    # The delayed update did not step the actor: its statistics stay too.
+    assert _same(new.batch_stats.actor, state.batch_stats.actor)
+    assert _same(new.batch_stats.critic2_target, state.batch_stats.critic2_target)

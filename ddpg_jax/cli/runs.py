@@ -45,7 +45,7 @@ def _evaluate(argv: list[str]) -> int:
     act = jax.jit(ts.agent.act)
 
     def policy(obs):
-        return act(state.agent.actor_params, obs)
+        return act(ts.agent.policy_of(state.agent), obs)
 
     episodes = args.episodes or config.eval_episodes
     seed = config.eval_seed if args.eval_seed is None else args.eval_seed

@@ -206,7 +206,7 @@ def _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resum
         if (length, do_eval) not in compiled:
             def seg(c):
                 c, out = runner.advance(c, length)
-                return c, out, runner.evaluate(c.train.agent.actor_params) if do_eval else None
+                return c, out, runner.evaluate(runner.ts.agent.policy_of(c.train.agent)) if do_eval else None
             t0 = time.perf_counter()
             compiled[length, do_eval] = jax.jit(jax.vmap(seg), donate_argnums=0,
                                                 out_shardings=sharding).lower(carry).compile()
@@ -238,7 +238,7 @@ def _train_locked(configs, base, runner, root, run_dirs, names, overwrite, resum
         if resume and not quiet:
             bar.log(f"resuming {len(configs)} runs in {root} from step {start}")
         if not resume and base.eval_every:
-            write_eval(logs, 0, evaluate_all(carry.train.agent.actor_params))
+            write_eval(logs, 0, evaluate_all(runner.ts.agent.policy_of(carry.train.agent)))
         saved_at = start
         for end, length, do_eval in segments(base, start):
             fn = segment_fn(length, do_eval)
@@ -304,7 +304,7 @@ def _finish(runner, configs, run_dirs, host: Carry, timing) -> list[dict[str, An
     runs = len(configs)
     rate = timing["steps"] * runs / timing["segment_seconds"] if timing["segment_seconds"] else None
     for i, (config, run_dir) in enumerate(zip(configs, run_dirs, strict=True)):
-        params = jax.tree.map(lambda x, i=i: x[i], host.train.agent.actor_params)
+        params = jax.tree.map(lambda x, i=i: x[i], runner.ts.agent.policy_of(host.train.agent))
         final = {"step": config.total_steps,
                  **evaluate(lambda o, p=params: act(p, o), config.env_id, config.eval_episodes,
                             config.eval_seed)}

@@ -3,7 +3,7 @@ fused train step as the host loop, and ``vmap`` over runs.
 
 ``make_runner(config)`` returns the run's pure pieces: ``init(key, hyperparams)`` (network
 init, env reset, first action), ``advance(carry, length)`` (``length`` environment steps:
-scale the action, step, reset at an episode end, ``ts.step``) and ``evaluate(actor_params)``
+scale the action, step, reset at an episode end, ``ts.step``) and ``evaluate(policy)``
 (the ``eval_episodes`` fixed starts, all vmapped, 200 steps, actor without noise).
 ``train(config, key)`` strings them together over the run's segments (``segments``) and
 returns the curves as arrays; the host driver (``ondevice.driver``) calls the same pieces
@@ -175,14 +175,14 @@ def make_runner(config: Config, env: Pendulum | None = None) -> Runner:
         """``length`` (static) environment steps; ``StepOut`` fields are ``[length]``."""
         return jax.lax.scan(body, carry, None, length=length)
 
-    def evaluate(actor_params) -> EvalOut:
+    def evaluate(policy) -> EvalOut:
         """The deterministic evaluation of ``evaluation.evaluate`` on the fixed starts."""
         states, obs = jax.vmap(env.reset_to)(starts[:, 0], starts[:, 1])
         episodes = starts.shape[0]
 
         def step(c, _):
             states, obs, ret, torque, upright = c
-            env_action = scale(ts.agent.act(actor_params, obs))
+            env_action = scale(ts.agent.act(policy, obs))
             upright = upright + (jnp.abs(jnp.arctan2(obs[:, 1], obs[:, 0])) < UPRIGHT_RAD)
             torque = torque + jnp.mean(jnp.abs(env_action), axis=-1)
             states, obs, reward, _, _ = jax.vmap(env.step)(states, env_action)
@@ -232,13 +232,13 @@ def train(config: Config, key: jax.Array, hyperparams: Any = None) -> Result:
     carry = runner.init(key, hyperparams)
     evals, outs = [], []
     if config.eval_every:
-        evals.append(jax.tree.map(lambda x: x[None], runner.evaluate(carry.train.agent.actor_params)))
+        evals.append(jax.tree.map(lambda x: x[None], runner.evaluate(runner.ts.agent.policy_of(carry.train.agent))))
     for (length, do_eval), group in itertools.groupby(segments(config), key=lambda s: s[1:]):
         count = len(list(group))
 
         def chunk(c, _, length=length, do_eval=do_eval):
             c, out = runner.advance(c, length)
-            return c, (out, runner.evaluate(c.train.agent.actor_params) if do_eval else None)
+            return c, (out, runner.evaluate(runner.ts.agent.policy_of(c.train.agent)) if do_eval else None)
 
         carry, (out, ev) = jax.lax.scan(chunk, carry, None, length=count)
         outs.append(jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), out))

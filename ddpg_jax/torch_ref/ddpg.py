@@ -16,7 +16,7 @@ critic, target and optimizer; the target is ``min(Q1', Q2')``), target policy sm
 (``update`` takes the standard normal under it, so a parity check can hand in JAX's),
 and the policy delay; the critic's layer norm; weight decay (``optim.AdamW``); gradient
 clipping by global norm (written out as optax's ``clip_by_global_norm``, which, unlike
-``clip_grad_norm_``, adds no 1e-6 to the norm). Critic dropout is not here.
+``clip_grad_norm_``, adds no 1e-6 to the norm). Critic dropout and batch norm are not here.
 """
 
 from __future__ import annotations
@@ -53,9 +53,10 @@ class DDPG:
 
     def __init__(self, config: Config, state_dim: int, action_dim: int,
                  dtype: torch.dtype = torch.float32, seed: int | None = None):
-        if config.critic_dropout:
-            raise ValueError(f"critic_dropout={config.critic_dropout!r} is not in the torch "
-                             "reference; allowed: 0")
+        for name in ("critic_dropout", "batch_norm"):
+            if getattr(config, name):
+                raise ValueError(f"{name}={getattr(config, name)!r} is not in the torch reference; "
+                                 "allowed: off")
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed if seed is None else seed)
             self.actor = Actor(state_dim, action_dim, config.hidden_sizes).to(dtype)
