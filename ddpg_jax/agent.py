@@ -148,9 +148,10 @@ def _copy(tree: Any) -> Any:
 def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Agent:
     """Builds the DDPG functions for one observation and action size.
 
-    The stabilising switches of ``config`` (critic dropout and layer norm, weight decay,
-    gradient clipping, TD3's twin critics, target smoothing and policy delay) are read
-    here, at trace time: with all of them off the update traces the plain DDPG ops.
+    The stabilising switches of ``config`` (critic dropout and layer norm, batch norm,
+    weight decay, gradient clipping, TD3's twin critics, target smoothing and policy
+    delay) are read here, at trace time: with all of them off the update traces the plain
+    DDPG ops.
 
     Args:
       config: the run's config (γ is not used here: it is folded into ``Batch.discount``).
@@ -206,6 +207,10 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         """A network's running statistics (None without batch norms)."""
         return None if state.batch_stats is None else getattr(state.batch_stats, name)
 
+    def with_stats(state: AgentState, **new) -> AgentState:
+        """``state`` with some networks' running statistics replaced (as is without batch norms)."""
+        return state._replace(batch_stats=state.batch_stats._replace(**new)) if batch_norm else state
+
     def policy_of(state: AgentState) -> Any:
         return Policy(state.actor_params, state.batch_stats.actor) if batch_norm else state.actor_params
 
@@ -227,7 +232,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         q, _ = nets.critic_batch(critic_params, obs, action, critic_stats, dropout_key)
         return -jnp.mean(q), actor_stats
 
-    def td_target(state: AgentState, batch: Batch, keys: UpdateKeys | None) -> jax.Array:
+    def td_target(state: AgentState, batch: Batch, keys: UpdateKeys) -> jax.Array:
         """``y = r + discount · Q'(s', μ'(s'))``; TD3's switches smooth ``μ'(s')`` and take
         the smaller of the two target critics."""
         next_action = nets.actor(state.actor_target, batch.next_obs, stats(state, "actor_target"))
@@ -266,17 +271,19 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
             state = state._replace(
                 critic2_target=polyak(state.critic2_params, state.critic2_target, hyper))
         if batch_norm:
-            state = state._replace(batch_stats=updated_target_stats(state.batch_stats, actor_stats, hyper))
+            state = with_target_stats(state, actor_stats, hyper)
         return state, actor_loss
 
-    def updated_target_stats(old: BatchStats, actor_stats, hyper: Hyperparams) -> BatchStats:
+    def with_target_stats(state: AgentState, actor_stats, hyper: Hyperparams) -> AgentState:
         """The actor's new running statistics, and every target's Polyak step toward its
         online network's."""
-        new = old._replace(actor=actor_stats, actor_target=polyak(actor_stats, old.actor_target, hyper),
+        old = state.batch_stats
+        state = with_stats(state, actor=actor_stats,
+                           actor_target=polyak(actor_stats, old.actor_target, hyper),
                            critic_target=polyak(old.critic, old.critic_target, hyper))
         if twin:
-            new = new._replace(critic2_target=polyak(old.critic2, old.critic2_target, hyper))
-        return new
+            state = with_stats(state, critic2_target=polyak(old.critic2, old.critic2_target, hyper))
+        return state
 
     def policy_hold(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
         """A delayed update's turn without the actor's step: the actor's loss only."""
@@ -310,16 +317,14 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         critic_params, critic_opt, critic_loss, q, td_error, critic_stats = critic_step(
             state.critic_params, state.critic_opt, batch, target, weights, hyper.critic_lr, keys.critic,
             stats(state, "critic"))
-        state = state._replace(critic_params=critic_params, critic_opt=critic_opt)
-        if batch_norm:
-            state = state._replace(batch_stats=state.batch_stats._replace(critic=critic_stats))
+        state = with_stats(state._replace(critic_params=critic_params, critic_opt=critic_opt),
+                           critic=critic_stats)
         if twin:
             critic2_params, critic2_opt, critic2_loss, _, _, critic2_stats = critic_step(
                 state.critic2_params, state.critic2_opt, batch, target, weights, hyper.critic_lr,
                 keys.critic2, stats(state, "critic2"))
-            state = state._replace(critic2_params=critic2_params, critic2_opt=critic2_opt)
-            if batch_norm:
-                state = state._replace(batch_stats=state.batch_stats._replace(critic2=critic2_stats))
+            state = with_stats(state._replace(critic2_params=critic2_params, critic2_opt=critic2_opt),
+                               critic2=critic2_stats)
             critic_loss = 0.5 * (critic_loss + critic2_loss)
         if delay > 1:
             # TD3's `total_it % policy_freq == 0`, counting this update.

@@ -79,8 +79,9 @@ def test_bipedal_walker_smoke(tmp_path):
 
 
 @pytest.mark.slow
-def test_half_cheetah_smoke(tmp_path):
+def test_half_cheetah_smoke(tmp_path, monkeypatch):
     pytest.importorskip("mujoco", reason='HalfCheetah-v5 needs MuJoCo: pip install -e ".[mujoco]"')
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to ./MUJOCO_LOG.TXT
     _smoke("HalfCheetah-v5", tmp_path / "run")
 
 
