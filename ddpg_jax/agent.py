@@ -20,7 +20,10 @@ only); ``critic_dropout`` and ``critic_layer_norm`` change the critic (networks.
 Lillicrap et al.'s batch norms: every pass of an update normalises with the batch's
 statistics, the critic's and actor's steps keep the running ones they produce
 (``AgentState.batch_stats``; the targets' follow by Polyak averaging), and acting and
-the targets use the running ones: ``act(policy_of(state), obs)``.
+the targets use the running ones: ``act(policy_of(state), obs)``. ``pixels`` puts a CNN
+encoder in front of both networks (networks.Encoder): it lives in the critic's
+parameters and learns from the critic's loss; the actor reads its features (the
+target actor the target critic's), and a second critic has an encoder of its own.
 """
 
 from __future__ import annotations
@@ -33,8 +36,9 @@ import jax.numpy as jnp
 import optax
 
 from ddpg_jax.config import Config
+from ddpg_jax.envs.pixels import FRAMES, SIZE
 from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
-from ddpg_jax.networks import Networks, make_networks
+from ddpg_jax.networks import Encoder, Networks, make_networks
 from ddpg_jax.optim import optimizer as make_optimizer
 from ddpg_jax.replay.base import Batch
 
@@ -70,10 +74,12 @@ class AgentState(NamedTuple):
 
 
 class Policy(NamedTuple):
-    """What acting needs with batch norms: the actor's parameters and running statistics."""
+    """What acting needs with batch norms or pixels: the actor's parameters, its running
+    statistics and the pixel encoder's parameters (None where the switch is off)."""
 
     params: Any
-    stats: Any
+    stats: Any = None
+    encoder: Any = None
 
 
 class UpdateInfo(NamedTuple):
@@ -150,8 +156,8 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
 
     The stabilising switches of ``config`` (critic dropout and layer norm, batch norm,
     weight decay, gradient clipping, TD3's twin critics, target smoothing and policy
-    delay) are read here, at trace time: with all of them off the update traces the plain
-    DDPG ops.
+    delay) and ``pixels`` are read here, at trace time: with all of them off the update
+    traces the plain DDPG ops.
 
     Args:
       config: the run's config (γ is not used here: it is folded into ``Batch.discount``).
@@ -161,9 +167,11 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     """
     nets = make_networks(obs_dim, act_dim, config.hidden_sizes,
                          critic_layer_norm=config.critic_layer_norm,
-                         critic_dropout=config.critic_dropout, batch_norm=config.batch_norm)
+                         critic_dropout=config.critic_dropout, batch_norm=config.batch_norm,
+                         encoder=Encoder(SIZE, FRAMES) if config.pixels else None)
     defaults = hyperparams_of(config, dtype)
-    twin, delay, batch_norm = config.twin_critics, config.policy_delay, config.batch_norm
+    twin, delay, batch_norm, pixels = (config.twin_critics, config.policy_delay, config.batch_norm,
+                                       config.pixels)
     sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
 
@@ -211,16 +219,27 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         """``state`` with some networks' running statistics replaced (as is without batch norms)."""
         return state._replace(batch_stats=state.batch_stats._replace(**new)) if batch_norm else state
 
+    def encode(critic_params, obs: jax.Array) -> jax.Array:
+        """What the networks see of ``obs``: with pixels, the features of the encoder in
+        ``critic_params`` (trained by that critic's loss only); else ``obs`` itself."""
+        return nets.encode(critic_params["encoder"], obs) if pixels else obs
+
     def policy_of(state: AgentState) -> Any:
-        return Policy(state.actor_params, state.batch_stats.actor) if batch_norm else state.actor_params
+        if not (batch_norm or pixels):
+            return state.actor_params
+        return Policy(state.actor_params, stats(state, "actor"),
+                      state.critic_params["encoder"] if pixels else None)
 
     def act(policy, obs: jax.Array) -> jax.Array:
-        return nets.actor(policy.params, obs, policy.stats) if batch_norm else nets.actor(policy, obs)
+        if not (batch_norm or pixels):
+            return nets.actor(policy, obs)
+        x = nets.encode(policy.encoder, obs) if pixels else obs
+        return nets.actor(policy.params, x, policy.stats)
 
     def critic_loss_fn(critic_params, batch: Batch, target: jax.Array, weights: jax.Array,
                        dropout_key, critic_stats):
-        q, critic_stats = nets.critic_batch(critic_params, batch.obs, batch.action, critic_stats,
-                                            dropout_key)
+        q, critic_stats = nets.critic_batch(critic_params, encode(critic_params, batch.obs),
+                                            batch.action, critic_stats, dropout_key)
         td_error = target - q
         loss = jnp.mean(weights * jnp.square(td_error))
         return loss, (q, td_error, critic_stats)
@@ -228,22 +247,26 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     def actor_loss_fn(actor_params, critic_params, obs: jax.Array, dropout_key, actor_stats,
                       critic_stats):
         # Both networks in batch statistics, as in the updates; the critic's are not kept.
-        action, actor_stats = nets.actor_batch(actor_params, obs, actor_stats)
-        q, _ = nets.critic_batch(critic_params, obs, action, critic_stats, dropout_key)
+        # Differentiated in actor_params only: the encoder does not learn from the actor.
+        x = encode(critic_params, obs)
+        action, actor_stats = nets.actor_batch(actor_params, x, actor_stats)
+        q, _ = nets.critic_batch(critic_params, x, action, critic_stats, dropout_key)
         return -jnp.mean(q), actor_stats
 
     def td_target(state: AgentState, batch: Batch, keys: UpdateKeys) -> jax.Array:
         """``y = r + discount · Q'(s', μ'(s'))``; TD3's switches smooth ``μ'(s')`` and take
         the smaller of the two target critics."""
-        next_action = nets.actor(state.actor_target, batch.next_obs, stats(state, "actor_target"))
+        next_x = encode(state.critic_target, batch.next_obs)
+        next_action = nets.actor(state.actor_target, next_x, stats(state, "actor_target"))
         if sigma:
             normal = jax.random.normal(keys.target_noise, next_action.shape, next_action.dtype)
             next_action = smoothed(next_action, normal, sigma, noise_clip)
-        next_q = nets.critic(state.critic_target, batch.next_obs, next_action,
+        next_q = nets.critic(state.critic_target, next_x, next_action,
                              stats=stats(state, "critic_target"))
         if twin:
-            next_q = jnp.minimum(next_q, nets.critic(state.critic2_target, batch.next_obs, next_action,
-                                                     stats=stats(state, "critic2_target")))
+            next_q2 = nets.critic(state.critic2_target, encode(state.critic2_target, batch.next_obs),
+                                  next_action, stats=stats(state, "critic2_target"))
+            next_q = jnp.minimum(next_q, next_q2)
         return jax.lax.stop_gradient(batch.reward + batch.discount * next_q)
 
     def critic_step(params, opt_state, batch, target, weights, lr, dropout_key, critic_stats):

@@ -38,6 +38,8 @@ class Config:
 
     env_id: str = "Pendulum-v1"
     """Gymnasium environment id (a continuous Box action space is required)."""
+    pixels: bool = False
+    """Observe the environment through its rendered frames: 3 stacked grayscale 84x84 frames, a CNN encoder shared by actor and critic (host loop only)."""
     seed: int = 0
     """Integer seed from which every key and the environment's RNG are derived."""
     total_steps: int = 20_000
@@ -159,6 +161,15 @@ class Config:
             _fail(self, "env_id", "a registered Gymnasium id without a 'module:' prefix")
         _check_replay(self)
         _check_switches(self)
+
+    @property
+    def gym_id(self) -> str:
+        """The Gymnasium id the run makes: ``env_id``, or its pixel variant (``envs.pixels``)."""
+        if not self.pixels:
+            return self.env_id
+        from ddpg_jax.envs.pixels import pixels_id  # gymnasium and PIL, only when asked for
+
+        return pixels_id(self.env_id)
 
     def replace(self, **changes: Any) -> Config:
         """Returns a copy with ``changes`` applied (and validated)."""

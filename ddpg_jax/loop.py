@@ -91,7 +91,7 @@ def train(
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other; allowed: one of them")
     check_track(track)
-    env, spec = make_env(config.env_id)  # fails early on a bad id or action space
+    env, spec = make_env(config.gym_id)  # fails early on a bad id or action space
     try:
         check_resources(config, spec)
         run_dir = Path(run_dir or default_run_dir(config))
@@ -241,7 +241,7 @@ class _Run:
     def evaluate(self, step: int) -> None:
         t0 = time.perf_counter()
         config = self.config
-        result = evaluate(self.policy, config.env_id, config.eval_episodes, config.eval_seed)
+        result = evaluate(self.policy, config.gym_id, config.eval_episodes, config.eval_seed)
         self.log.write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
         self.c.evals.append({"step": step, **result})
         if not self.quiet:

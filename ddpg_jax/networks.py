@@ -89,6 +89,26 @@ def _batch_norm(name: str, train: bool, dtype) -> nn.BatchNorm:
                         use_fast_variance=False, dtype=dtype, param_dtype=dtype, name=name)
 
 
+class Encoder(nn.Module):
+    """The pixel encoder (the DQN/DrQ torso): ``[..., size * size * frames]`` flat images
+    -> convolutions 32-8/4, 64-4/2, 64-3/1 (ReLU, no padding) -> dense -> tanh features
+    ``[..., features]``. Layers ``conv1..conv3`` and ``fc``."""
+
+    size: int
+    frames: int
+    features: int = 50
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        lead = x.shape[:-1]
+        x = x.reshape((-1, self.size, self.size, self.frames))
+        for i, (width, kernel, stride) in enumerate(((32, 8, 4), (64, 4, 2), (64, 3, 1))):
+            x = nn.relu(nn.Conv(width, (kernel, kernel), strides=stride, padding="VALID",
+                                dtype=x.dtype, param_dtype=x.dtype, name=f"conv{i + 1}")(x))
+        x = Linear(self.features, name="fc")(x.reshape((x.shape[0], -1)))
+        return jnp.tanh(x).reshape((*lead, self.features))
+
+
 def dropout(key: jax.Array, x: jax.Array, rate: float) -> jax.Array:
     """Inverted dropout: each unit kept with probability ``1 - rate`` and scaled by
     ``1 / (1 - rate)`` (as ``torch.nn.Dropout`` in training mode)."""
@@ -114,6 +134,9 @@ class Networks(NamedTuple):
         statistics (mean 0, variance 1; None for a network without batch norms).
       actor_batch: ``(params, obs: [B, obs_dim], stats) -> (action, stats)``.
       critic_batch: ``(params, obs: [B, obs_dim], act, stats, dropout_key=None) -> (q, stats)``.
+      encode: with an encoder, ``(encoder_params, obs: [..., obs_dim]) -> x: [..., features]``;
+        the critic's parameters then hold it (``critic_params["encoder"]``), and every other
+        function takes the features ``x`` in place of ``obs`` (None without an encoder).
     """
 
     actor_init: Any
@@ -123,11 +146,12 @@ class Networks(NamedTuple):
     stats_init: Any = None
     actor_batch: Any = None
     critic_batch: Any = None
+    encode: Any = None
 
 
 def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
                   critic_layer_norm: bool = False, critic_dropout: float = 0.0,
-                  batch_norm: bool = False) -> Networks:
+                  batch_norm: bool = False, encoder: Encoder | None = None) -> Networks:
     """Builds the actor ``obs -> tanh(MLP(obs))`` and critic ``(obs, act) -> MLP([obs, act])``.
 
     Args:
@@ -139,13 +163,20 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
         ``critic(..., dropout_key=key)`` is called with a key (the updates).
       batch_norm: Lillicrap et al.'s batch norms: on the actor's input and hidden layers,
         and on the critic's layers before the action joins (here: its observation input).
+      encoder: a pixel encoder, shared: its parameters live in the critic's (trained by the
+        critic's loss), and the actor reads the features it gives.
     """
+    obs_observed = obs_dim
+    if encoder is not None:
+        obs_dim = encoder.features  # what the MLPs see
     actor_mlp = MLP(tuple(hidden_sizes), act_dim, batch_norm=batch_norm,
                     norm_inputs=obs_dim if batch_norm else 0)
     critic_mlp = MLP(tuple(hidden_sizes), 1, layer_norm=critic_layer_norm, dropout=critic_dropout,
                      norm_inputs=obs_dim if batch_norm else 0)
 
     def variables(params, stats):
+        if encoder is not None:
+            params = {name: part for name, part in params.items() if name != "encoder"}
         return {"params": params} if stats is None else {"params": params, "batch_stats": stats}
 
     def actor_init(key, dtype=jnp.float32):
@@ -155,7 +186,14 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
         return jnp.tanh(actor_mlp.apply(variables(params, stats), obs))
 
     def critic_init(key, dtype=jnp.float32):
-        return critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["params"]
+        params = critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["params"]
+        if encoder is None:
+            return params
+        encoder_key = jax.random.fold_in(key, 1)
+        return {**params, "encoder": encoder.init(encoder_key, jnp.zeros((1, obs_observed), dtype))["params"]}
+
+    def encode(encoder_params, obs):
+        return encoder.apply({"params": encoder_params}, obs)
 
     def critic(params, obs, act, dropout_key=None, stats=None):
         x = jnp.concatenate([obs, act], axis=-1)
@@ -182,4 +220,5 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
         q, new = critic_mlp.apply(variables(params, stats), x, dropout_key, True, mutable=["batch_stats"])
         return q[..., 0], new["batch_stats"]
 
-    return Networks(actor_init, actor, critic_init, critic, stats_init, actor_batch, critic_batch)
+    return Networks(actor_init, actor, critic_init, critic, stats_init, actor_batch, critic_batch,
+                    encode if encoder is not None else None)

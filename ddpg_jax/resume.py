@@ -290,7 +290,7 @@ def load_run(run_dir: str | Path, checkpoint: str | Path | None = None) -> tuple
         if not found:
             raise ValueError(f"run_dir={str(run_dir)!r} holds no checkpoint ({CHECKPOINT_DIR}/step-*.npz)")
         checkpoint = found[-1][1]
-    env, spec = make_env(config.env_id)
+    env, spec = make_env(config.gym_id)
     env.close()
     ts = train_step_for(config, spec.obs_dim, spec.act_dim)
     tree, header = load_checkpoint(checkpoint, template(ts, spec))

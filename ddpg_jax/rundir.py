@@ -97,8 +97,8 @@ def _holder(fd: int, wait: float = 1.0) -> str:
 
 
 def default_run_dir(config: Config) -> Path:
-    """``runs/{env_id}-seed{seed}``."""
-    return Path("runs") / f"{config.env_id}-seed{config.seed}"
+    """``runs/{env_id}-seed{seed}`` (``{env_id}-pixels-seed{seed}`` from pixels)."""
+    return Path("runs") / f"{config.env_id}{'-pixels' if config.pixels else ''}-seed{config.seed}"
 
 
 def prepare_run_dir(run_dir: str | Path, overwrite: bool) -> Path:

@@ -179,6 +179,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
     warmup_steps = config.warmup_steps
     bootstrap_on_truncation = config.bootstrap_on_truncation
     per_eps = config.per_eps
+    select_learning = config.pixels
     no_slots = jnp.full((batch_size,), -1, jnp.int32)  # outside the buffer: set_priorities skips it
 
     def init(key: jax.Array, hyper: Hyperparams | None = None) -> TrainState:
@@ -223,6 +224,16 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
         zero = jnp.zeros((), dtype)
         return agent_state, StepInfo(zero, zero, zero, no_slots), jnp.zeros((batch_size,), dtype)
 
+    def learn_or_skip(can_learn, key, agent_state: AgentState, buffer_state, hyper):
+        if not select_learning:
+            return jax.lax.cond(can_learn, update_branch, skip, key, agent_state, buffer_state, hyper)
+        # XLA's CPU backend runs the convolutions of a pixel encoder ~6x slower inside a
+        # conditional (measured: 490 ms against 80 ms per update), so with pixels the
+        # update always runs and its result is kept once the buffer is ready.
+        learned = update_branch(key, agent_state, buffer_state, hyper)
+        skipped = skip(key, agent_state, buffer_state, hyper)
+        return jax.tree.map(lambda a, b: jnp.where(can_learn, a, b), learned, skipped)
+
     def step(state: TrainState, transition: EnvTransition, policy_obs: jax.Array):
         """Adds one transition, learns from a batch, and picks the next action.
 
@@ -239,10 +250,9 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
         buffer_state = buffer.add(state.buffer, item, state.hyper)
         env_steps = state.env_steps + 1
         keys = step_keys(state.key)
-        agent_state, info, priorities = jax.lax.cond(
-            buffer.can_sample(buffer_state, learning_starts), update_branch, skip,
-            keys.learn, state.agent, buffer_state, state.hyper,
-        )
+        agent_state, info, priorities = learn_or_skip(
+            buffer.can_sample(buffer_state, learning_starts), keys.learn, state.agent, buffer_state,
+            state.hyper)
         if buffer.set_priorities is not None:
             # Outside the cond, so that XLA updates the sum tree in place rather than
             # copying it into both branches.

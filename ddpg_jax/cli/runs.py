@@ -49,19 +49,19 @@ def _evaluate(argv: list[str]) -> int:
 
     episodes = args.episodes or config.eval_episodes
     seed = config.eval_seed if args.eval_seed is None else args.eval_seed
-    env, spec = make_env(config.env_id)
+    env, spec = make_env(config.gym_id)
     env.close()
     check_eval_resources(episodes, spec)
     limit = env.spec.max_episode_steps if env.spec else None
     bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
                    fields=())
     try:
-        metrics = evaluate(policy, config.env_id, episodes, seed, progress=bar.update)
+        metrics = evaluate(policy, config.gym_id, episodes, seed, progress=bar.update)
     finally:
         bar.stop()
     result = {"checkpoint": str(checkpoint), "step": step, **metrics}
     if args.video:
-        result["video"] = str(render_video(policy, config.env_id, args.video, seed=seed))
+        result["video"] = str(render_video(policy, config.gym_id, args.video, seed=seed))
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
     else:

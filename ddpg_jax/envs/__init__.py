@@ -1,5 +1,5 @@
 """Environment helpers: checked construction, action scaling, Pendulum's angle, and
-snapshots of an environment's RNG and episode state as data."""
+snapshots of an environment's RNG and episode state as data, and pixel observations."""
 
 from ddpg_jax.envs.gym_env import (
     EnvSpec,
@@ -13,6 +13,7 @@ from ddpg_jax.envs.gym_env import (
     step_env,
 )
 from ddpg_jax.envs.pendulum_jax import Pendulum, PendulumState, make_pendulum
+from ddpg_jax.envs.pixels import pixels_id
 
 __all__ = [
     "EnvSpec",
@@ -24,6 +25,7 @@ __all__ = [
     "make_env",
     "make_pendulum",
     "pendulum_angle",
+    "pixels_id",
     "restore_env",
     "scale_action",
     "step_env",

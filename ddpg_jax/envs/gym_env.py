@@ -14,6 +14,8 @@ from typing import Any, NamedTuple
 import gymnasium as gym
 import numpy as np
 
+from ddpg_jax.envs.pixels import PixelFrames, register_pixels
+
 
 class EnvSpec(NamedTuple):
     """What the agent needs to know of an environment."""
@@ -31,6 +33,7 @@ def make_env(env_id: str, render_mode: str | None = None) -> tuple[gym.Env, EnvS
       ValueError: unknown id, or an observation/action space DDPG cannot use (the
         action space must be a bounded, flat ``Box``).
     """
+    register_pixels(env_id)
     try:
         env = gym.make(env_id, render_mode=render_mode)
     except Exception as e:  # gym.error.Error for unknown ids; others for odd strings
@@ -113,12 +116,16 @@ def pendulum_angle(obs: np.ndarray) -> np.ndarray:
     return np.arctan2(obs[..., 1], obs[..., 0])
 
 
-def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
+def _wrapper(env: gym.Env, kind: type) -> gym.Wrapper | None:
     while isinstance(env, gym.Wrapper):
-        if isinstance(env, gym.wrappers.TimeLimit):
+        if isinstance(env, kind):
             return env
         env = env.env
     return None
+
+
+def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
+    return _wrapper(env, gym.wrappers.TimeLimit)
 
 
 def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
@@ -136,7 +143,10 @@ def _rng_from_state(like: np.random.Generator, state: Any) -> np.random.Generato
 
 
 def can_snapshot_mid_episode(env: gym.Env) -> bool:
-    """Whether ``env_snapshot`` captures a position inside an episode (else only at resets)."""
+    """Whether ``env_snapshot`` captures a position inside an episode (else only at resets;
+    a pixel observation's stacked frames are not captured)."""
+    if _wrapper(env, PixelFrames) is not None:
+        return False
     state = getattr(env.unwrapped, "state", None)
     return isinstance(state, np.ndarray) and state.dtype.kind == "f"
 

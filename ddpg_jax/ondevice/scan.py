@@ -97,8 +97,12 @@ class Runner(NamedTuple):
     env: Pendulum
 
 
-def check_env(env_id: str) -> None:
-    """Raises ``ValueError`` unless ``env_id`` has a JAX environment."""
+def check_env(env_id: str, pixels: bool = False) -> None:
+    """Raises ``ValueError`` unless ``env_id`` has a JAX environment (of state
+    observations: the JAX environments do not render)."""
+    if pixels:
+        raise ValueError("pixels=True is invalid for the on-device loop; allowed: false "
+                         "(its JAX environments do not render; pixels train with the host loop)")
     if env_id not in JAX_ENVS:
         raise ValueError(
             f"env_id={env_id!r} has no JAX environment for the on-device loop; allowed: "
@@ -131,9 +135,9 @@ def make_runner(config: Config, env: Pendulum | None = None) -> Runner:
     """The pure pieces of an on-device run of ``config`` (see the module docstring).
 
     Raises:
-      ValueError: ``config.env_id`` has no JAX environment.
+      ValueError: ``config.env_id`` has no JAX environment, or ``config.pixels``.
     """
-    check_env(config.env_id)
+    check_env(config.env_id, config.pixels)
     env = env or make_pendulum()
     ts = train_step_for(config, env.obs_dim, env.act_dim)
     low = jnp.asarray(env.action_low, jnp.float32)

@@ -16,7 +16,7 @@ critic, target and optimizer; the target is ``min(Q1', Q2')``), target policy sm
 (``update`` takes the standard normal under it, so a parity check can hand in JAX's),
 and the policy delay; the critic's layer norm; weight decay (``optim.AdamW``); gradient
 clipping by global norm (written out as optax's ``clip_by_global_norm``, which, unlike
-``clip_grad_norm_``, adds no 1e-6 to the norm). Critic dropout and batch norm are not here.
+``clip_grad_norm_``, adds no 1e-6 to the norm). Critic dropout, batch norm and pixels are not here.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ class DDPG:
 
     def __init__(self, config: Config, state_dim: int, action_dim: int,
                  dtype: torch.dtype = torch.float32, seed: int | None = None):
-        for name in ("critic_dropout", "batch_norm"):
+        for name in ("critic_dropout", "batch_norm", "pixels"):
             if getattr(config, name):
                 raise ValueError(f"{name}={getattr(config, name)!r} is not in the torch reference; "
                                  "allowed: off")

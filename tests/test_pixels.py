@@ -1,0 +1,83 @@
+"""Pendulum from its rendered frames (``--pixels``): the observation, the shared encoder,
+and a short run through the host loop."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ddpg_jax.agent import make_agent
+from ddpg_jax.config import Config
+from ddpg_jax.envs import make_env, pixels_id
+from ddpg_jax.envs.pixels import FRAMES, SIZE, base_id
+from ddpg_jax.loop import train
+from ddpg_jax.ondevice import check_env
+from ddpg_jax.replay.base import Batch
+from ddpg_jax.runlog import read_metrics
+
+OBS = SIZE * SIZE * FRAMES
+
+
+def test_pixel_ids_round_trip():
+    assert pixels_id("Pendulum-v1") == "ddpg_jax/Pendulum-pixels-v1"
+    assert base_id("ddpg_jax/Pendulum-pixels-v1") == "Pendulum-v1"
+    assert base_id("Pendulum-v1") is None
+    assert Config(pixels=True).gym_id == "ddpg_jax/Pendulum-pixels-v1" and Config().gym_id == "Pendulum-v1"
+
+
+def test_observation_is_three_stacked_grayscale_frames():
+    env, spec = make_env(pixels_id("Pendulum-v1"))
+    assert spec.obs_dim == OBS and spec.act_dim == 1
+    obs, _ = env.reset(seed=0)
+    frames = obs.reshape(SIZE, SIZE, FRAMES)
+    assert obs.dtype == np.float32 and 0.0 <= obs.min() and obs.max() <= 1.0
+    assert np.array_equal(frames[..., 0], frames[..., 2])  # a reset repeats its first frame
+    for _ in range(3):
+        obs, *_ = env.step(np.array([2.0], np.float32))
+    moved = obs.reshape(SIZE, SIZE, FRAMES)
+    assert not np.array_equal(moved[..., 0], moved[..., 2])  # the oldest frame first
+    env.close()
+
+
+@pytest.mark.slow
+def test_encoder_is_shared_and_learns_from_the_critic():
+    config = Config(pixels=True, hidden_sizes=(16, 16), batch_size=4, buffer_size=16, learning_starts=4)
+    agent = make_agent(config, OBS, 1)
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
+    assert "encoder" in state.critic_params and "encoder" not in state.actor_params
+    assert sorted(state.critic_params["encoder"]) == ["conv1", "conv2", "conv3", "fc"]
+    rng = np.random.default_rng(0)
+    f = lambda *shape: jnp.asarray(rng.uniform(size=shape), jnp.float32)  # noqa: E731
+    batch = Batch(obs=f(4, OBS), action=f(4, 1) * 2 - 1, reward=f(4), next_obs=f(4, OBS),
+                  discount=jnp.full((4,), 0.99, jnp.float32))
+    new, info = jax.jit(agent.update)(jax.random.PRNGKey(1), state, batch)
+    assert np.isfinite(float(info.critic_loss)) and np.isfinite(float(info.actor_loss))
+    old_kernel = state.critic_params["encoder"]["conv1"]["kernel"]
+    assert not np.array_equal(new.critic_params["encoder"]["conv1"]["kernel"], old_kernel)
+    policy = agent.policy_of(new)
+    assert policy.encoder is new.critic_params["encoder"]
+    action = agent.act(policy, batch.obs[0])
+    assert action.shape == (1,) and -1.0 <= float(action[0]) <= 1.0
+
+
+def test_pixels_are_refused_on_the_device():
+    with pytest.raises(ValueError, match="pixels=True is invalid for the on-device loop"):
+        check_env("Pendulum-v1", pixels=True)
+
+
+@pytest.mark.slow
+def test_pixels_smoke_through_the_host_loop(tmp_path):
+    """60 steps, 44 updates: losses and the evaluation finite (the fused step with the CNN
+    is slow on CPU, so the run is short)."""
+    config = Config(pixels=True, total_steps=60, hidden_sizes=(32, 32), batch_size=8,
+                    buffer_size=100, learning_starts=16, eval_every=0, eval_episodes=1,
+                    log_every=20, checkpoint_every=0)
+    train(config, tmp_path / "run", quiet=True, progress=False)
+    losses = [r[k] for r in read_metrics(tmp_path / "run") if r["kind"] == "train"
+              for k in ("critic_loss", "actor_loss", "q_mean")]
+    assert len(losses) == 9 and all(math.isfinite(x) for x in losses), losses
+    final = json.loads((tmp_path / "run" / "eval.json").read_text())
+    assert math.isfinite(final["mean_return"]) and "pendulum_upright_share" not in final
