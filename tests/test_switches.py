@@ -191,6 +191,7 @@ def test_weight_decay_is_adamw():
     dict(twin_critics=True, target_policy_noise=0.2, policy_delay=2),
     dict(critic_dropout=0.1, critic_layer_norm=True, weight_decay=1e-2, grad_clip_norm=1.0),
 ])
+@pytest.mark.slow
 def test_update_is_the_same_jit_and_vmap(changes):
     _, agent, state = _agent(**changes)
     batch = _batch()
