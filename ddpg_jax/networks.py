@@ -166,13 +166,11 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
       encoder: a pixel encoder, shared: its parameters live in the critic's (trained by the
         critic's loss), and the actor reads the features it gives.
     """
-    obs_observed = obs_dim
-    if encoder is not None:
-        obs_dim = encoder.features  # what the MLPs see
+    in_dim = obs_dim if encoder is None else encoder.features  # what the MLPs see
     actor_mlp = MLP(tuple(hidden_sizes), act_dim, batch_norm=batch_norm,
-                    norm_inputs=obs_dim if batch_norm else 0)
+                    norm_inputs=in_dim if batch_norm else 0)
     critic_mlp = MLP(tuple(hidden_sizes), 1, layer_norm=critic_layer_norm, dropout=critic_dropout,
-                     norm_inputs=obs_dim if batch_norm else 0)
+                     norm_inputs=in_dim if batch_norm else 0)
 
     def variables(params, stats):
         if encoder is not None:
@@ -180,17 +178,17 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
         return {"params": params} if stats is None else {"params": params, "batch_stats": stats}
 
     def actor_init(key, dtype=jnp.float32):
-        return actor_mlp.init(key, jnp.zeros((1, obs_dim), dtype))["params"]
+        return actor_mlp.init(key, jnp.zeros((1, in_dim), dtype))["params"]
 
     def actor(params, obs, stats=None):
         return jnp.tanh(actor_mlp.apply(variables(params, stats), obs))
 
     def critic_init(key, dtype=jnp.float32):
-        params = critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["params"]
+        params = critic_mlp.init(key, jnp.zeros((1, in_dim + act_dim), dtype))["params"]
         if encoder is None:
             return params
         encoder_key = jax.random.fold_in(key, 1)
-        return {**params, "encoder": encoder.init(encoder_key, jnp.zeros((1, obs_observed), dtype))["params"]}
+        return {**params, "encoder": encoder.init(encoder_key, jnp.zeros((1, obs_dim), dtype))["params"]}
 
     def encode(encoder_params, obs):
         return encoder.apply({"params": encoder_params}, obs)
@@ -204,8 +202,8 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
             return None, None
         key = jax.random.PRNGKey(0)  # the statistics start at (0, 1) whatever the key
         cast = lambda tree: jax.tree.map(lambda x: x.astype(dtype), tree)  # noqa: E731
-        return (cast(actor_mlp.init(key, jnp.zeros((1, obs_dim), dtype))["batch_stats"]),
-                cast(critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["batch_stats"]))
+        return (cast(actor_mlp.init(key, jnp.zeros((1, in_dim), dtype))["batch_stats"]),
+                cast(critic_mlp.init(key, jnp.zeros((1, in_dim + act_dim), dtype))["batch_stats"]))
 
     def actor_batch(params, obs, stats):
         if stats is None:
