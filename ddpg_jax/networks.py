@@ -46,56 +46,177 @@ class Linear(nn.Module):
 
 
 class MLP(nn.Module):
-    """ReLU hidden layers, then a linear output layer."""
+    """ReLU hidden layers, then a linear output layer.
+
+    Each hidden layer is ``dense -> [batch norm] -> [dropout] -> [layer norm] -> ReLU``
+    (dropout then layer norm is DroQ's order, Hiraoka et al. 2022); layer norms are
+    ``lnK`` beside ``fcK``, with torch's ε 1e-5 and its two-pass variance. Dropout is
+    active only when a ``dropout_key`` is given. Batch norms (Ioffe & Szegedy 2015) are
+    ``bnK`` after ``fcK``, and ``bn0`` over the first ``norm_inputs`` input features; they
+    use the batch's statistics when ``train`` (updating the running ones, momentum 0.99),
+    the running ones otherwise.
+    """
 
     hidden_sizes: Sequence[int]
     out_features: int
+    layer_norm: bool = False
+    dropout: float = 0.0
+    batch_norm: bool = False
+    norm_inputs: int = 0
+
+    @nn.compact
+    def __call__(self, x: jax.Array, dropout_key: jax.Array | None = None,
+                 train: bool = False) -> jax.Array:
+        if self.norm_inputs:
+            head = _batch_norm("bn0", train, x.dtype)(x[..., :self.norm_inputs])
+            x = jnp.concatenate([head, x[..., self.norm_inputs:]], axis=-1)
+        for i, width in enumerate(self.hidden_sizes):
+            x = Linear(width, name=f"fc{i + 1}")(x)
+            if self.batch_norm:
+                x = _batch_norm(f"bn{i + 1}", train, x.dtype)(x)
+            if self.dropout and dropout_key is not None:
+                x = dropout(jax.random.fold_in(dropout_key, i), x, self.dropout)
+            if self.layer_norm:
+                x = nn.LayerNorm(epsilon=1e-5, use_fast_variance=False, dtype=x.dtype,
+                                 param_dtype=x.dtype, name=f"ln{i + 1}")(x)
+            x = nn.relu(x)
+        return Linear(self.out_features, name=f"fc{len(self.hidden_sizes) + 1}")(x)
+
+
+def _batch_norm(name: str, train: bool, dtype) -> nn.BatchNorm:
+    """A batch norm of the enclosing module (``stats_init`` casts its statistics to ``dtype``)."""
+    return nn.BatchNorm(use_running_average=not train, momentum=0.99, epsilon=1e-5,
+                        use_fast_variance=False, dtype=dtype, param_dtype=dtype, name=name)
+
+
+class Encoder(nn.Module):
+    """The pixel encoder (the DQN/DrQ torso): ``[..., size * size * frames]`` flat images
+    -> convolutions 32-8/4, 64-4/2, 64-3/1 (ReLU, no padding) -> dense -> tanh features
+    ``[..., features]``. Layers ``conv1..conv3`` and ``fc``."""
+
+    size: int
+    frames: int
+    features: int = 50
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        for i, width in enumerate(self.hidden_sizes):
-            x = nn.relu(Linear(width, name=f"fc{i + 1}")(x))
-        return Linear(self.out_features, name=f"fc{len(self.hidden_sizes) + 1}")(x)
+        lead = x.shape[:-1]
+        x = x.reshape((-1, self.size, self.size, self.frames))
+        for i, (width, kernel, stride) in enumerate(((32, 8, 4), (64, 4, 2), (64, 3, 1))):
+            x = nn.relu(nn.Conv(width, (kernel, kernel), strides=stride, padding="VALID",
+                                dtype=x.dtype, param_dtype=x.dtype, name=f"conv{i + 1}")(x))
+        x = Linear(self.features, name="fc")(x.reshape((x.shape[0], -1)))
+        return jnp.tanh(x).reshape((*lead, self.features))
+
+
+def dropout(key: jax.Array, x: jax.Array, rate: float) -> jax.Array:
+    """Inverted dropout: each unit kept with probability ``1 - rate`` and scaled by
+    ``1 / (1 - rate)`` (as ``torch.nn.Dropout`` in training mode)."""
+    keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
+    return jnp.where(keep, x / (1.0 - rate), jnp.zeros_like(x))
 
 
 class Networks(NamedTuple):
     """Pure functions of the actor and the critic.
 
+    Where a network has batch norms, ``stats`` (its running statistics) is required by
+    ``actor``/``critic`` (which use them) and by ``actor_batch``/``critic_batch`` (which
+    normalise with the batch's statistics and return the updated running ones); without
+    batch norms ``stats`` is None and the ``*_batch`` functions return None for it.
+
     Attributes:
-      actor_init: ``(key, obs: [obs_dim]) -> params``.
-      actor: ``(params, obs: [..., obs_dim]) -> action: [..., act_dim]`` in [-1, 1].
-      critic_init: ``(key, obs, act) -> params``.
-      critic: ``(params, obs: [..., obs_dim], act: [..., act_dim]) -> q: [...]``.
+      actor_init: ``(key, dtype) -> params``.
+      actor: ``(params, obs: [..., obs_dim], stats=None) -> action: [..., act_dim]`` in [-1, 1].
+      critic_init: ``(key, dtype) -> params``.
+      critic: ``(params, obs: [..., obs_dim], act: [..., act_dim], dropout_key=None,
+        stats=None) -> q: [...]`` (dropout, where the critic has it, only with a key).
+      stats_init: ``(dtype) -> (actor_stats, critic_stats)``, the initial running
+        statistics (mean 0, variance 1; None for a network without batch norms).
+      actor_batch: ``(params, obs: [B, obs_dim], stats) -> (action, stats)``.
+      critic_batch: ``(params, obs: [B, obs_dim], act, stats, dropout_key=None) -> (q, stats)``.
+      encode: with an encoder, ``(encoder_params, obs: [..., obs_dim]) -> x: [..., features]``;
+        the critic's parameters then hold it (``critic_params["encoder"]``), and every other
+        function takes the features ``x`` in place of ``obs`` (None without an encoder).
     """
 
     actor_init: Any
     actor: Any
     critic_init: Any
     critic: Any
+    stats_init: Any = None
+    actor_batch: Any = None
+    critic_batch: Any = None
+    encode: Any = None
 
 
-def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) -> Networks:
+def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
+                  critic_layer_norm: bool = False, critic_dropout: float = 0.0,
+                  batch_norm: bool = False, encoder: Encoder | None = None) -> Networks:
     """Builds the actor ``obs -> tanh(MLP(obs))`` and critic ``(obs, act) -> MLP([obs, act])``.
 
     Args:
       obs_dim: size of a flat observation.
       act_dim: size of a flat action.
       hidden_sizes: widths of the hidden layers (the tutorial: 256, 256).
+      critic_layer_norm: layer norm in the critic's hidden layers.
+      critic_dropout: dropout rate of the critic's hidden layers, applied where
+        ``critic(..., dropout_key=key)`` is called with a key (the updates).
+      batch_norm: Lillicrap et al.'s batch norms: on the actor's input and hidden layers,
+        and on the critic's layers before the action joins (here: its observation input).
+      encoder: a pixel encoder, shared: its parameters live in the critic's (trained by the
+        critic's loss), and the actor reads the features it gives.
     """
-    actor_mlp = MLP(tuple(hidden_sizes), act_dim)
-    critic_mlp = MLP(tuple(hidden_sizes), 1)
+    in_dim = obs_dim if encoder is None else encoder.features  # what the MLPs see
+    actor_mlp = MLP(tuple(hidden_sizes), act_dim, batch_norm=batch_norm,
+                    norm_inputs=in_dim if batch_norm else 0)
+    critic_mlp = MLP(tuple(hidden_sizes), 1, layer_norm=critic_layer_norm, dropout=critic_dropout,
+                     norm_inputs=in_dim if batch_norm else 0)
+
+    def variables(params, stats):
+        if encoder is not None:
+            params = {name: part for name, part in params.items() if name != "encoder"}
+        return {"params": params} if stats is None else {"params": params, "batch_stats": stats}
 
     def actor_init(key, dtype=jnp.float32):
-        return actor_mlp.init(key, jnp.zeros((1, obs_dim), dtype))["params"]
+        return actor_mlp.init(key, jnp.zeros((1, in_dim), dtype))["params"]
 
-    def actor(params, obs):
-        return jnp.tanh(actor_mlp.apply({"params": params}, obs))
+    def actor(params, obs, stats=None):
+        return jnp.tanh(actor_mlp.apply(variables(params, stats), obs))
 
     def critic_init(key, dtype=jnp.float32):
-        return critic_mlp.init(key, jnp.zeros((1, obs_dim + act_dim), dtype))["params"]
+        params = critic_mlp.init(key, jnp.zeros((1, in_dim + act_dim), dtype))["params"]
+        if encoder is None:
+            return params
+        encoder_key = jax.random.fold_in(key, 1)
+        return {**params, "encoder": encoder.init(encoder_key, jnp.zeros((1, obs_dim), dtype))["params"]}
 
-    def critic(params, obs, act):
+    def encode(encoder_params, obs):
+        return encoder.apply({"params": encoder_params}, obs)
+
+    def critic(params, obs, act, dropout_key=None, stats=None):
         x = jnp.concatenate([obs, act], axis=-1)
-        return critic_mlp.apply({"params": params}, x)[..., 0]
+        return critic_mlp.apply(variables(params, stats), x, dropout_key)[..., 0]
 
-    return Networks(actor_init, actor, critic_init, critic)
+    def stats_init(dtype=jnp.float32):
+        if not batch_norm:
+            return None, None
+        key = jax.random.PRNGKey(0)  # the statistics start at (0, 1) whatever the key
+        cast = lambda tree: jax.tree.map(lambda x: x.astype(dtype), tree)  # noqa: E731
+        return (cast(actor_mlp.init(key, jnp.zeros((1, in_dim), dtype))["batch_stats"]),
+                cast(critic_mlp.init(key, jnp.zeros((1, in_dim + act_dim), dtype))["batch_stats"]))
+
+    def actor_batch(params, obs, stats):
+        if stats is None:
+            return actor(params, obs), None
+        out, new = actor_mlp.apply(variables(params, stats), obs, None, True, mutable=["batch_stats"])
+        return jnp.tanh(out), new["batch_stats"]
+
+    def critic_batch(params, obs, act, stats, dropout_key=None):
+        if stats is None:
+            return critic(params, obs, act, dropout_key), None
+        x = jnp.concatenate([obs, act], axis=-1)
+        q, new = critic_mlp.apply(variables(params, stats), x, dropout_key, True, mutable=["batch_stats"])
+        return q[..., 0], new["batch_stats"]
+
+    return Networks(actor_init, actor, critic_init, critic, stats_init, actor_batch, critic_batch,
+                    encode if encoder is not None else None)

@@ -119,6 +119,12 @@ class TrainStep(NamedTuple):
     noise: Noise
 
 
+def update_key(learn_key: jax.Array) -> jax.Array:
+    """The key of the update within a ``learn`` keyed with ``learn_key`` (which samples the
+    batch with ``learn_key`` itself)."""
+    return jax.random.fold_in(learn_key, 1)
+
+
 def learn(agent: Agent, buffer: Buffer, batch_size: int, per_eps: float, key: jax.Array,
           agent_state: AgentState, buffer_state: Any,
           hyper: Hyperparams | None = None) -> tuple[AgentState, UpdateInfo, BufferSample, jax.Array]:
@@ -131,7 +137,7 @@ def learn(agent: Agent, buffer: Buffer, batch_size: int, per_eps: float, key: ja
     """
     # agent_state.step, the updates done so far, drives the prioritized buffer's β.
     sample = buffer.sample(key, buffer_state, batch_size, agent_state.step, hyper)
-    agent_state, info = agent.update(jax.random.fold_in(key, 1), agent_state, sample.experience,
+    agent_state, info = agent.update(update_key(key), agent_state, sample.experience,
                                      sample.weights, hyper)
     return agent_state, info, sample, jnp.abs(info.td_error) + per_eps
 
@@ -174,6 +180,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
     decay_steps, final_fraction = config.noise_decay_steps, config.noise_final_fraction
     bootstrap_on_truncation = config.bootstrap_on_truncation
     per_eps = config.per_eps
+    select_learning = config.pixels
     no_slots = jnp.full((batch_size,), -1, jnp.int32)  # outside the buffer: set_priorities skips it
 
     def init(key: jax.Array, hyper: Hyperparams | None = None) -> TrainState:
@@ -192,13 +199,13 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
             hyper=jax.tree.map(lambda x: jnp.asarray(x, dtype), hyper),
         )
 
-    def explore(key, actor_params, obs, noise_state, env_steps, hyper):
+    def explore(key, policy_params, obs, noise_state, env_steps, hyper):
         keys = act_keys(key)
         eps, noise_state = noise.sample(keys.noise, noise_state, hyper)
         if decay_steps:  # traced only when on: the default step is the same program
             left = jnp.clip(1.0 - env_steps.astype(eps.dtype) / decay_steps, 0.0, 1.0)
             eps = eps * (final_fraction + (1.0 - final_fraction) * left)
-        policy = jnp.clip(agent.act(actor_params, obs) + eps, -1.0, 1.0)
+        policy = jnp.clip(agent.act(policy_params, obs) + eps, -1.0, 1.0)
         uniform = jax.random.uniform(keys.uniform, policy.shape, policy.dtype, -1.0, 1.0)
         return jnp.where(env_steps < warmup_steps, uniform, policy), noise_state
 
@@ -206,7 +213,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
         """The action for the first observation of the run (nothing to add or learn yet)."""
         key, act_key = first_action_keys(state.key)
         noise_state = noise.reset(state.noise)
-        action, noise_state = explore(act_key, state.agent.actor_params, jnp.asarray(obs, dtype),
+        action, noise_state = explore(act_key, agent.policy_of(state.agent), jnp.asarray(obs, dtype),
                                       noise_state, state.env_steps, state.hyper)
         zero = jnp.zeros((), dtype)
         return state._replace(noise=noise_state, key=key), action, StepInfo(zero, zero, zero, no_slots)
@@ -220,6 +227,16 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
     def skip(key, agent_state: AgentState, buffer_state, hyper):
         zero = jnp.zeros((), dtype)
         return agent_state, StepInfo(zero, zero, zero, no_slots), jnp.zeros((batch_size,), dtype)
+
+    def learn_or_skip(can_learn, key, agent_state: AgentState, buffer_state, hyper):
+        if not select_learning:
+            return jax.lax.cond(can_learn, update_branch, skip, key, agent_state, buffer_state, hyper)
+        # XLA's CPU backend runs the convolutions of a pixel encoder ~6x slower inside a
+        # conditional (measured: 490 ms against 80 ms per update), so with pixels the
+        # update always runs and its result is kept once the buffer is ready.
+        learned = update_branch(key, agent_state, buffer_state, hyper)
+        skipped = skip(key, agent_state, buffer_state, hyper)
+        return jax.tree.map(lambda a, b: jnp.where(can_learn, a, b), learned, skipped)
 
     def step(state: TrainState, transition: EnvTransition, policy_obs: jax.Array):
         """Adds one transition, learns from a batch, and picks the next action.
@@ -237,17 +254,16 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
         buffer_state = buffer.add(state.buffer, item, state.hyper)
         env_steps = state.env_steps + 1
         keys = step_keys(state.key)
-        agent_state, info, priorities = jax.lax.cond(
-            buffer.can_sample(buffer_state, learning_starts), update_branch, skip,
-            keys.learn, state.agent, buffer_state, state.hyper,
-        )
+        agent_state, info, priorities = learn_or_skip(
+            buffer.can_sample(buffer_state, learning_starts), keys.learn, state.agent, buffer_state,
+            state.hyper)
         if buffer.set_priorities is not None:
             # Outside the cond, so that XLA updates the sum tree in place rather than
             # copying it into both branches.
             buffer_state = buffer.set_priorities(buffer_state, info.indices, priorities, state.hyper)
         episode_start = item.episode_end > 0
         noise_state = jnp.where(episode_start, noise.reset(state.noise), state.noise)
-        action, noise_state = explore(keys.act, agent_state.actor_params,
+        action, noise_state = explore(keys.act, agent.policy_of(agent_state),
                                       jnp.asarray(policy_obs, dtype), noise_state, env_steps, state.hyper)
         # One small vector op, so the watch adds a single fusion to the step.
         finite = jnp.stack([jnp.isfinite(info.critic_loss), jnp.isfinite(info.actor_loss),
