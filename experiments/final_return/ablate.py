@@ -36,12 +36,23 @@ GROUPS: dict[str, dict[str, dict]] = {
         "both_lr_3e-4": dict(actor_lr=3e-4, critic_lr=3e-4),
         "ou_sigma_0.1": dict(noise_scale=0.1),
     },
+    # 3-step returns: the best variant of experiments/per_nstep (5 seeds), here over 10.
+    "nstep3": {
+        "nstep3": dict(n_step=3),
+        "nstep3_critic_lr_3e-4": dict(n_step=3, critic_lr=3e-4),
+    },
     "cleanrl": {"cleanrl_like": CLEANRL},
-    "gaussian": {"gaussian_0.1": dict(noise="gaussian", noise_scale=0.1)},
-    "buffer_1e6": {"buffer_1e6": dict(buffer_size=1_000_000)},
+    "noise_decay": {
+        "ou_decay_10k": dict(noise_decay_steps=10_000, noise_final_fraction=0.1),
+        "ou_decay_10k_critic_lr_3e-4": dict(noise_decay_steps=10_000, noise_final_fraction=0.1,
+                                            critic_lr=3e-4),
+    },
     "batch_256": {"batch_256": dict(batch_size=256)},
     "warmup_1000": {"warmup_1000": dict(warmup_steps=1000)},
     "learning_starts_1000": {"learning_starts_1000": dict(learning_starts=1000)},
+    "gaussian": {"gaussian_0.1": dict(noise="gaussian", noise_scale=0.1)},
+    # No buffer-size row: 20 000 steps never fill the default buffer of 100 000, and a
+    # run with buffer_size 1 000 000 is the same run bit for bit (README.md).
 }
 
 
