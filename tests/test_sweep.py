@@ -253,3 +253,15 @@ def test_a_small_sweep_runs_end_to_end_on_the_device_with_its_report(tmp_path, c
     before = _hashes(out / "trials")
     assert main(["sweep", str(path), "--dir", str(out), "--no-progress"]) == 0
     assert _hashes(out / "trials") == before
+
+
+def test_report_ranks_match_scipy_with_ties():
+    import numpy as np
+    from scipy.stats import rankdata, spearmanr
+
+    from ddpg_jax.sweep.report import _ranks
+
+    x = np.array([3.0, 1.0, 3.0, 2.0, 5.0, 1.0])
+    assert np.allclose(_ranks(x), rankdata(x) - 1)
+    y = np.array([0.1, 0.5, 0.2, 0.9, 0.3, 0.4])
+    assert np.corrcoef(_ranks(x), _ranks(y))[0, 1] == pytest.approx(spearmanr(x, y).statistic)

@@ -142,6 +142,8 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
                   "Interquartile mean across seeds of the deterministic evaluation, with the "
                   "95% stratified-bootstrap band (Agarwal et al., 2021).", "",
                   "![learning curves](curves.png)", ""]
+        if names and len(complete) >= 4:
+            lines += _importance(study, complete, names)
         if names and len(complete) > 1:
             _plot_params(complete, names, spec, out / "params.png", metric)
             lines += ["## Each parameter against the metric", "",
@@ -170,6 +172,41 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
     path = out / "README.md"
     write_atomic(path, "\n".join(lines))
     return path
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks from 0, ties given their mean rank (as Spearman's ρ needs)."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x), np.float64)
+    ranks[order] = np.arange(len(x))
+    for value in np.unique(x):
+        tied = x == value
+        ranks[tied] = ranks[tied].mean()
+    return ranks
+
+
+def _importance(study, complete, names: list[str]) -> list[str]:
+    """Optuna's fANOVA importances and each numeric parameter's Spearman ρ with the metric."""
+    import optuna
+
+    try:
+        importances = optuna.importance.get_param_importances(study)
+    except Exception:  # noqa: BLE001 - e.g. a parameter with one value only
+        importances = {}
+    y = _ranks(np.array([t.value for t in complete], np.float64))
+    rows = ["## Which parameters matter", "",
+            "fANOVA importance (Optuna's `get_param_importances`, over the completed trials: "
+            "the share of the metric's variance each parameter explains) and Spearman's rank "
+            "correlation ρ of the parameter with the metric (numeric parameters).", "",
+            "| parameter | importance | Spearman ρ |", "|---|---:|---:|"]
+    for name in sorted(names, key=lambda n: -importances.get(n, 0.0)):
+        values = [t.params.get(name) for t in complete]
+        rho = ""
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values) and len(set(values)) > 1:
+            r = np.corrcoef(_ranks(np.array(values, np.float64)), y)[0, 1]
+            rho = f"{r:+.2f}"
+        rows.append(f"| {name} | {importances.get(name, float('nan')):.2f} | {rho} |")
+    return rows + [""]
 
 
 def _throughput(baseline: dict | None, trials) -> list[str]:
