@@ -322,6 +322,7 @@ def _plot_params(trials, names: list[str], spec: dict, path: Path, metric: str) 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     kinds = {p["name"]: p["kind"] for p in spec.get("space", [])}
     cols = min(4, len(names))
@@ -341,6 +342,7 @@ def _plot_params(trials, names: list[str], spec: dict, path: Path, metric: str) 
         ax.errorbar(x, y, yerr=err, fmt="o", ms=4, alpha=0.7, capsize=2)
         if numeric and (kinds.get(name) == "log_uniform" or (x.min() > 0 and x.max() / x.min() >= 10)):
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel(name)
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
