@@ -97,6 +97,10 @@ def test_an_unreachable_storage_is_one_line_naming_the_host_and_never_the_passwo
         open_storage(url, attempts=1)
     text = str(e.value)
     assert "127.0.0.1:9" in text and "pw-that-must-not-show" not in text and "\n" not in text
+    spec = sweep_file(tmp_path / "s.toml", "total_steps = 100\n")
+    assert main(["sweep", str(spec), "--storage", "postgresql://nobody@127.0.0.1:9/nothing",
+                 "--dir", str(tmp_path / "never")]) == 2
+    assert not (tmp_path / "never").exists()  # nothing written
 
 
 # -- workers ------------------------------------------------------------------------------

@@ -359,9 +359,11 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
     from optuna.trial import TrialState
 
     sweep_dir = Path(sweep_dir)
-    sweep_dir.mkdir(parents=True, exist_ok=True)
     name = study_name or spec.name
-    storage = open_storage(url)
+    remote = not url.startswith("sqlite")
+    storage = open_storage(url) if remote else None  # unreachable: nothing is written
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    storage = storage or open_storage(url)
     study = open_study(spec, storage, name)
     from ddpg_jax.sweep.storage import default_url
 
