@@ -41,12 +41,13 @@ GROUPS: dict[str, dict[str, dict]] = {
         "nstep3": dict(n_step=3),
         "nstep3_critic_lr_3e-4": dict(n_step=3, critic_lr=3e-4),
     },
+    # TD3's clipped double Q alone: the critic overestimates Q at the upright state.
+    "twin": {"twin_critics": dict(twin_critics=True)},
+    # DDPG turned into TD3 a step at a time (with "defaults" and "twin" above), 5 seeds.
+    "td3_smoothing": {"twin_smoothing": dict(twin_critics=True, target_policy_noise=0.2)},
+    "td3": {"td3": dict(twin_critics=True, target_policy_noise=0.2, policy_delay=2)},
     "cleanrl": {"cleanrl_like": CLEANRL},
-    "noise_decay": {
-        "ou_decay_10k": dict(noise_decay_steps=10_000, noise_final_fraction=0.1),
-        "ou_decay_10k_critic_lr_3e-4": dict(noise_decay_steps=10_000, noise_final_fraction=0.1,
-                                            critic_lr=3e-4),
-    },
+    "noise_decay": {"ou_decay_10k": dict(noise_decay_steps=10_000, noise_final_fraction=0.1)},
     "batch_256": {"batch_256": dict(batch_size=256)},
     "warmup_1000": {"warmup_1000": dict(warmup_steps=1000)},
     "learning_starts_1000": {"learning_starts_1000": dict(learning_starts=1000)},
@@ -54,6 +55,10 @@ GROUPS: dict[str, dict[str, dict]] = {
     # No buffer-size row: 20 000 steps never fill the default buffer of 100 000, and a
     # run with buffer_size 1 000 000 is the same run bit for bit (README.md).
 }
+
+
+# Groups trained on fewer seeds than --seeds.
+GROUP_SEEDS = {"td3_smoothing": "0-4", "td3": "0-4"}
 
 
 def row_configs(overrides: dict, seeds: list[int], total_steps: int) -> list[Config]:
@@ -70,9 +75,9 @@ def main() -> None:
     parser.add_argument("--seeds", default="0-9")
     parser.add_argument("--total-steps", type=int, default=20_000)
     args = parser.parse_args()
-    seeds = parse_seeds(args.seeds)
     for group in args.groups.split(","):
         rows = GROUPS[group]
+        seeds = parse_seeds(GROUP_SEEDS.get(group, args.seeds))
         configs, names = [], []
         for row, overrides in rows.items():
             configs += row_configs(overrides, seeds, args.total_steps)

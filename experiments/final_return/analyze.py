@@ -13,7 +13,7 @@ Gymnasium): steps to -200 and to -150 (first evaluation at or above; a run that 
 gets there counts as 21 000, and the table says how many), the final return, whether the
 run dips below -200 after first reaching it, and its worst evaluation after 8 000 steps.
 
-Per final policy (the defaults' and the rows named in ``POLICY_ROWS``), in Gymnasium from
+Per final policy (of every row, or the rows named in ``POLICY_ROWS``), in Gymnasium from
 the same 10 starts: the return of the first 100 steps (the swing-up) and of the last 100
 (holding), the mean |θ| while holding, and the critic's Q(s, μ(s)) at the upright state
 against the discounted return the policy really collects from there (γ = 0.99, 1 000
@@ -41,7 +41,7 @@ from ablate import GROUPS, RUNS  # noqa: E402
 
 NEVER = 21_000
 SEEDS = list(range(10))
-POLICY_ROWS = ("defaults", "critic_lr_3e-4", "cleanrl_like", "preset")
+POLICY_ROWS = None  # every row
 CURVE_ROWS = ("defaults", "preset", "cleanrl_like")
 
 
@@ -56,6 +56,11 @@ def rows() -> dict[str, Path]:
     if (preset / "preset-seed0" / "eval.json").exists():
         out["preset"] = preset
     return out
+
+
+def seeds_of(group_dir: Path, row: str) -> list[int]:
+    """The seeds of a row whose runs have finished (10 for most, 5 for the TD3 steps)."""
+    return [s for s in SEEDS if (group_dir / f"{row}-seed{s}" / "eval.json").exists()]
 
 
 def run_figures(run_dir: Path) -> dict:
@@ -136,13 +141,13 @@ def main() -> None:
     found = rows()
     per_row, per_run = {}, {}
     for row, group_dir in found.items():
-        figures = [run_figures(group_dir / f"{row}-seed{s}") for s in SEEDS]
+        figures = [run_figures(group_dir / f"{row}-seed{s}") for s in seeds_of(group_dir, row)]
         per_run[row] = figures
         per_row[row] = summarize(figures)
     readings = {}
-    for row in POLICY_ROWS:
+    for row in found if POLICY_ROWS is None else POLICY_ROWS:
         if row in found:
-            readings[row] = [policy_reading(found[row] / f"{row}-seed{s}") for s in SEEDS]
+            readings[row] = [policy_reading(found[row] / f"{row}-seed{s}") for s in seeds_of(found[row], row)]
     (HERE / "summary.json").write_text(json.dumps(
         {"rows": per_row, "policies": readings,
          "runs": {r: [{k: v for k, v in f.items() if k not in ("steps", "returns")} for f in fs]
@@ -157,7 +162,7 @@ def main() -> None:
         lines += ["", "| row | seed | final return | first 100 steps | last 100 steps | hold mean abs θ (rad) | Q(upright) | true discounted return from upright |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for row, rs in readings.items():
-            for seed, (r, f) in enumerate(zip(rs, per_run[row], strict=True)):
+            for seed, r, f in zip(seeds_of(found[row], row), rs, per_run[row], strict=True):
                 lines.append(f"| {row} | {seed} | {f['final_return']:.1f} | {r['first_100_steps']:.1f} | "
                              f"{r['last_100_steps']:.2f} | {r['hold_abs_theta']:.4f} | {r['q_upright']:.2f} | {r['mc_upright']:.2f} |")
     (HERE / "table.md").write_text("\n".join(lines) + "\n")
