@@ -41,7 +41,12 @@ GROUPS: dict[str, dict[str, dict]] = {
         "nstep3": dict(n_step=3),
         "nstep3_critic_lr_3e-4": dict(n_step=3, critic_lr=3e-4),
     },
-    # TD3's clipped double Q alone: the critic overestimates Q at the upright state.
+    # ... with TD3's clipped double Q: the critic overestimates Q at the upright state.
+    "nstep3_twin": {
+        "nstep3_twin": dict(n_step=3, twin_critics=True),
+        "nstep3_critic_lr_3e-4_twin": dict(n_step=3, critic_lr=3e-4, twin_critics=True),
+    },
+    # TD3's clipped double Q alone.
     "twin": {"twin_critics": dict(twin_critics=True)},
     # DDPG turned into TD3 a step at a time (with "defaults" and "twin" above), 5 seeds.
     "td3_smoothing": {"twin_smoothing": dict(twin_critics=True, target_policy_noise=0.2)},
