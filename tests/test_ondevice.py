@@ -101,6 +101,16 @@ def test_network_init_is_the_host_loops():
 
 @pytest.mark.slow
 def test_chunked_equals_one_segment_and_resume_is_exact(tmp_path):
+    # A background job (nohup, `cmd &` in a script) starts with SIGINT ignored, and
+    # StopSignals leaves an ignored signal alone: give this process Python's default.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _chunked_then_interrupted(tmp_path)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _chunked_then_interrupted(tmp_path):
     whole = _batch(TINY.replace(checkpoint_every=0), tmp_path / "one")
     chunked = _batch(TINY, tmp_path / "chunked")
     for a, b in zip(whole, chunked, strict=True):
