@@ -138,6 +138,13 @@ def cell(s: dict, key: str, fmt: str = "{:.0f}", never: str | None = None) -> st
 
 
 def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--no-policies", action="store_true", help="skip reading the final policies")
+    parser.add_argument("--policies", default=None, help="comma-separated rows whose policies to read (default: all)")
+    args = parser.parse_args()
+    chosen = args.policies.split(",") if args.policies else POLICY_ROWS
     found = rows()
     per_row, per_run = {}, {}
     for row, group_dir in found.items():
@@ -145,7 +152,7 @@ def main() -> None:
         per_run[row] = figures
         per_row[row] = summarize(figures)
     readings = {}
-    for row in found if POLICY_ROWS is None else POLICY_ROWS:
+    for row in [] if args.no_policies else found if chosen is None else chosen:
         if row in found:
             readings[row] = [policy_reading(found[row] / f"{row}-seed{s}") for s in seeds_of(found[row], row)]
     (HERE / "summary.json").write_text(json.dumps(
