@@ -46,6 +46,9 @@ GROUPS: dict[str, dict[str, dict]] = {
         "nstep3_twin": dict(n_step=3, twin_critics=True),
         "nstep3_critic_lr_3e-4_twin": dict(n_step=3, critic_lr=3e-4, twin_critics=True),
     },
+    # The defaults once more, as a batch of their own 10 runs (the shape of "twin" below):
+    # the row TD3's steps are compared with, and whose final policies analyze.py reads.
+    "defaults_alone": {"defaults_alone": {}},
     # TD3's clipped double Q alone.
     "twin": {"twin_critics": dict(twin_critics=True)},
     # DDPG turned into TD3 a step at a time (with "defaults" and "twin" above), 5 seeds.
@@ -53,6 +56,11 @@ GROUPS: dict[str, dict[str, dict]] = {
     "td3": {"td3": dict(twin_critics=True, target_policy_noise=0.2, policy_delay=2)},
     "cleanrl": {"cleanrl_like": CLEANRL},
     "noise_decay": {"ou_decay_10k": dict(noise_decay_steps=10_000, noise_final_fraction=0.1)},
+    "nstep3_noise_decay": {
+        "nstep3_ou_decay_10k": dict(n_step=3, noise_decay_steps=10_000, noise_final_fraction=0.1),
+        "nstep3_critic_lr_3e-4_ou_decay_10k": dict(n_step=3, critic_lr=3e-4, noise_decay_steps=10_000,
+                                                   noise_final_fraction=0.1),
+    },
     "batch_256": {"batch_256": dict(batch_size=256)},
     "warmup_1000": {"warmup_1000": dict(warmup_steps=1000)},
     "learning_starts_1000": {"learning_starts_1000": dict(learning_starts=1000)},

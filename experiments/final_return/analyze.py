@@ -5,7 +5,10 @@ Usage:
     python experiments/final_return/analyze.py
 
 Reads the run directories of ``ablate.py`` (and of ``preset.py``'s host-loop runs when
-present) and writes summary.json, table.md, curves.png and policies.png here.
+present) and writes summary.json, table.md, curves.png and td3_steps.png here. The run
+directories are not committed: a row whose runs are not on disk keeps the figures that
+the committed summary.json holds for it (a figure whose rows lack their curves there is
+left as committed).
 
 Per run, from its evaluation curve (10 fixed starts every 1 000 steps, deterministic;
 the device's JAX Pendulum for on-device runs) and eval.json (the final policy in real
@@ -42,7 +45,13 @@ from ablate import GROUPS, RUNS  # noqa: E402
 NEVER = 21_000
 SEEDS = list(range(10))
 POLICY_ROWS = None  # every row
-CURVE_ROWS = ("defaults", "preset", "cleanrl_like")
+# curves_first.png, committed, shows the first analysis's curves: the defaults, nstep3, the
+# first preset (critic_lr and n_step only) and cleanrl_like, whose runs are not on disk.
+CURVE_ROWS = ("defaults_alone", "ou_decay_10k", "nstep3_critic_lr_3e-4_ou_decay_10k", "pendulum_tuned")
+TD3_ROWS = ("defaults_alone", "twin_critics", "twin_smoothing", "td3")
+# Names the committed summary.json used before: the first preset (critic_lr = 3e-4 and
+# n_step = 3 only, host loop) was the row "preset".
+RENAMED = {"preset": "nstep3_critic_lr_3e-4_host"}
 
 
 def rows() -> dict[str, Path]:
@@ -52,22 +61,34 @@ def rows() -> dict[str, Path]:
         for row in members:
             if (RUNS / group / f"{row}-seed0" / "eval.json").exists():
                 out[row] = RUNS / group
-    preset = HERE / "runs" / "preset_host"
-    if (preset / "preset-seed0" / "eval.json").exists():
-        out["preset"] = preset
+    for preset in sorted((HERE / "runs").glob("*_host")):  # preset.py's host-loop runs
+        if (preset / "preset-seed0" / "eval.json").exists():
+            out[preset.name.removesuffix("_host")] = preset
+    # The defaults again, trained as the 10-run batch of experiments/reproducibility.
+    again = HERE.parent / "reproducibility" / "runs" / "trials" / "trial-0000"
+    if (again / "seed0" / "eval.json").exists():
+        out["defaults_again"] = again
     return out
+
+
+def run_dir(group_dir: Path, row: str, seed: int) -> Path:
+    if row == "defaults_again":
+        return group_dir / f"seed{seed}"
+    if group_dir.name.endswith("_host"):
+        return group_dir / f"preset-seed{seed}"
+    return group_dir / f"{row}-seed{seed}"
 
 
 def seeds_of(group_dir: Path, row: str) -> list[int]:
     """The seeds of a row whose runs have finished (10 for most, 5 for the TD3 steps)."""
-    return [s for s in SEEDS if (group_dir / f"{row}-seed{s}" / "eval.json").exists()]
+    return [s for s in SEEDS if (run_dir(group_dir, row, s) / "eval.json").exists()]
 
 
-def run_figures(run_dir: Path) -> dict:
-    evals = [r for r in read_metrics(run_dir) if r["kind"] == "eval"]
+def run_figures(path: Path) -> dict:
+    evals = [r for r in read_metrics(path) if r["kind"] == "eval"]
     steps = [e["step"] for e in evals]
     returns = [e["mean_return"] for e in evals]
-    final = json.loads((run_dir / "eval.json").read_text())
+    final = json.loads((path / "eval.json").read_text())
     to200 = first_step_at_or_above(steps, returns, -200.0)
     after = [r for s, r in zip(steps, returns, strict=True) if to200 is not None and s > to200]
     return {"steps": steps, "returns": returns, "final_return": final["mean_return"],
@@ -91,10 +112,10 @@ def summarize(figures: list[dict]) -> dict:
             "worst_after_8000": min(f["worst_after_8000"] for f in figures), "runs": len(figures)}
 
 
-def policy_reading(run_dir: Path, gamma_horizon: int = 1000) -> dict:
+def policy_reading(path: Path, gamma_horizon: int = 1000) -> dict:
     """The final policy in Gymnasium: swing-up vs holding, the angle it holds, Q vs the
     return it really gets from upright."""
-    config, ts, state = load_run(run_dir)
+    config, ts, state = load_run(path)
     agent = state.agent
     act = jax.jit(ts.agent.act)
     env = gym.make("Pendulum-v1")
@@ -146,19 +167,32 @@ def main() -> None:
     args = parser.parse_args()
     chosen = args.policies.split(",") if args.policies else POLICY_ROWS
     found = rows()
-    per_row, per_run = {}, {}
+    per_row, per_run, readings, recorded = {}, {}, {}, set()
+    # Rows whose run directories are not on disk (they are not committed) keep the figures
+    # the committed summary.json recorded for them, so that the table stays whole.
+    summary_path = HERE / "summary.json"
+    if summary_path.exists():
+        old = json.loads(summary_path.read_text())
+        for row, summary in old["rows"].items():
+            name = RENAMED.get(row, row)
+            if name not in found:
+                per_row[name], per_run[name] = summary, old["runs"][row]
+                recorded.add(name)
+        for row, rs in old["policies"].items():
+            readings[RENAMED.get(row, row)] = rs
     for row, group_dir in found.items():
-        figures = [run_figures(group_dir / f"{row}-seed{s}") for s in seeds_of(group_dir, row)]
+        figures = [run_figures(run_dir(group_dir, row, s)) for s in seeds_of(group_dir, row)]
         per_run[row] = figures
         per_row[row] = summarize(figures)
-    readings = {}
+        for figure, seed in zip(figures, seeds_of(group_dir, row), strict=True):
+            figure["seed"] = seed
     for row in [] if args.no_policies else found if chosen is None else chosen:
         if row in found:
-            readings[row] = [policy_reading(found[row] / f"{row}-seed{s}") for s in seeds_of(found[row], row)]
-    (HERE / "summary.json").write_text(json.dumps(
-        {"rows": per_row, "policies": readings,
-         "runs": {r: [{k: v for k, v in f.items() if k not in ("steps", "returns")} for f in fs]
-                  for r, fs in per_run.items()}}, indent=2) + "\n")
+            readings[row] = [policy_reading(run_dir(found[row], row, s)) for s in seeds_of(found[row], row)]
+    if recorded:
+        print(f"kept from summary.json (no runs on disk): {', '.join(sorted(recorded))}")
+    summary_path.write_text(json.dumps(
+        {"rows": per_row, "policies": readings, "runs": per_run}, indent=2) + "\n")
     lines = ["| row | steps to -200 | steps to -150 | final return | dips below -200 | runs below -150 after 8 000 |",
              "|---|---:|---:|---:|---:|---:|"]
     for row, s in per_row.items():
@@ -169,22 +203,29 @@ def main() -> None:
         lines += ["", "| row | seed | final return | first 100 steps | last 100 steps | hold mean abs θ (rad) | Q(upright) | true discounted return from upright |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for row, rs in readings.items():
-            for seed, r, f in zip(seeds_of(found[row], row), rs, per_run[row], strict=True):
+            for seed, (r, f) in enumerate(zip(rs, per_run[row], strict=True)):
+                seed = f.get("seed", seed)
                 lines.append(f"| {row} | {seed} | {f['final_return']:.1f} | {r['first_100_steps']:.1f} | "
                              f"{r['last_100_steps']:.2f} | {r['hold_abs_theta']:.4f} | {r['q_upright']:.2f} | {r['mc_upright']:.2f} |")
     (HERE / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot(per_run)
+    plot(per_run, CURVE_ROWS, "curves.png")
+    plot(per_run, TD3_ROWS, "td3_steps.png")
 
 
-def plot(per_run: dict[str, list[dict]]) -> None:
+def plot(per_run: dict[str, list[dict]], rows_shown, name: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    shown = [row for row in rows_shown if row in per_run]
+    missing = [row for row in shown if "returns" not in per_run[row][0]]
+    if not shown or missing:  # a recorded row without its curves: keep the committed figure
+        print(f"{name} not redrawn" + (f": no curves for {', '.join(missing)}" if missing else ""))
+        return
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-    for row in CURVE_ROWS:
+    for row in rows_shown:
         if row not in per_run:
             continue
         steps = per_run[row][0]["steps"]
@@ -193,7 +234,7 @@ def plot(per_run: dict[str, list[dict]]) -> None:
         for ax in axes:
             ax.plot(steps, mid, label=row)
             ax.fill_between(steps, lo, hi, alpha=0.2)
-    axes[0].set_title("IQM evaluation return over 10 seeds, 95% bootstrap band")
+    axes[0].set_title("IQM evaluation return across seeds, 95% bootstrap band")
     axes[1].set_title("the same, from 5 000 steps")
     axes[1].set_xlim(5000, 20000)
     axes[1].set_ylim(-200, -95)
@@ -203,7 +244,7 @@ def plot(per_run: dict[str, list[dict]]) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right")
     fig.tight_layout()
-    fig.savefig(HERE / "curves.png", dpi=110)
+    fig.savefig(HERE / name, dpi=110)
     plt.close(fig)
 
 

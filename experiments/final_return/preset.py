@@ -4,8 +4,9 @@ Usage:
     python experiments/final_return/preset.py [--preset experiments/final_return/pendulum_tuned.toml]
 
 Each run is ``ddpg-jax train --config PRESET --seed S`` in its own process (the command
-the README gives), into experiments/final_return/runs/preset_host/preset-seedS; a run
-whose eval.json exists is kept. ``analyze.py`` then reports them as the ``preset`` row.
+the README gives), into experiments/final_return/runs/STEM_host/preset-seedS, STEM the
+preset file's name; a run whose eval.json exists is kept. ``analyze.py`` then reports
+them as the row STEM (``pendulum_tuned``; ``tutorial_defaults`` for the defaults).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="*", default=list(range(10)))
     parser.add_argument("--parallel", type=int, default=2)
     args = parser.parse_args()
-    root = HERE / "runs" / "preset_host"
+    root = HERE / "runs" / f"{args.preset.stem}_host"
     todo = [s for s in args.seeds if not (root / f"preset-seed{s}" / "eval.json").exists()]
     running: list[tuple[int, subprocess.Popen]] = []
     t0 = time.perf_counter()
