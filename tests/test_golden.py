@@ -5,12 +5,21 @@ number. These runs pin what the code wrote when the golden file was made: if one
 the change altered the arithmetic or the order of random draws. A change that alters the
 numbers on purpose regenerates the file in the same commit (``python
 tests/test_golden.py --write``) and shows, over 5 seeds, that learning is unchanged.
+
+The hashes are per machine: XLA compiles for the host CPU's instruction set, and float32
+sums round differently with other kernels (the same commit writes other numbers on an
+AMD EPYC than on an Intel Xeon). The file keeps one set per CPU fingerprint (vendor,
+model, the flags' digest, jaxlib). On a machine without its own set the test skips and
+says how to add one: ``python tests/test_golden.py --write`` run at the commit that
+last wrote the file, so that the new set pins that commit's numbers, not the current
+code's.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import platform
 import sys
 from pathlib import Path
 
@@ -36,11 +45,31 @@ def run_hashes(name: str, run_dir: Path) -> dict[str, str]:
     return {f: hashlib.sha256((run_dir / f).read_bytes()).hexdigest() for f in FILES}
 
 
+def machine() -> str:
+    """This CPU as XLA sees it: vendor, model, a digest of its feature flags, jaxlib."""
+    import jaxlib
+
+    info = {}
+    cpuinfo = Path("/proc/cpuinfo")
+    for line in cpuinfo.read_text().splitlines() if cpuinfo.exists() else []:
+        key, _, value = line.partition(":")
+        info.setdefault(key.strip(), value.strip())
+    flags = " ".join(sorted(info.get("flags", "").split()))
+    digest = hashlib.sha256(flags.encode()).hexdigest()[:12]
+    model = info.get("model name", platform.processor() or platform.machine())
+    return f"{info.get('vendor_id', platform.machine())} | {model} | flags {digest} | jaxlib {jaxlib.__version__}"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_golden_run(name, tmp_path):
-    golden = json.loads(GOLDEN.read_text())
-    assert run_hashes(name, tmp_path / name) == golden[name]
+    sets = json.loads(GOLDEN.read_text())["machines"]
+    here = machine()
+    if here not in sets:
+        pytest.skip(f"no golden hashes for this CPU ({here}); recorded: {sorted(sets)}. "
+                    "Add them with `python tests/test_golden.py --write` at the commit that last wrote "
+                    "tests/golden/runs.json")
+    assert run_hashes(name, tmp_path / name) == sets[here][name]
 
 
 if __name__ == "__main__":
@@ -50,5 +79,7 @@ if __name__ == "__main__":
 
     with tempfile.TemporaryDirectory() as tmp:
         out = {name: run_hashes(name, Path(tmp) / name) for name in sorted(CASES)}
-    GOLDEN.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {GOLDEN}")
+    sets = json.loads(GOLDEN.read_text())["machines"] if GOLDEN.exists() else {}
+    sets[machine()] = out  # this machine's set; the others are kept
+    GOLDEN.write_text(json.dumps({"machines": sets}, indent=2, sort_keys=True) + "\n")
+    print(f"wrote {GOLDEN} for {machine()}")

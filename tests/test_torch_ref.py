@@ -54,6 +54,13 @@ def test_modules_have_the_tutorials_layout():
     assert critic(obs, action).shape == (64, 1)
 
 
+# float32 forwards through 256-wide layers: torch and XLA sum the dot products in their
+# own orders, which differ by CPU (AVX2 or AVX-512 kernels), so the outputs agree to a
+# few ulps per layer: up to 1.4e-6 relative measured on an AMD EPYC, under 1e-6 on a
+# Xeon. FORWARD_RTOL allows 8x the larger; the parity that matters is float64's.
+FORWARD_RTOL = 1e-5
+
+
 def test_forward_matches_jax_from_jax_weights():
     nets = make_networks(OBS, ACT, (256, 256))
     actor_key, critic_key = jax.random.split(jax.random.PRNGKey(3))
@@ -66,8 +73,8 @@ def test_forward_matches_jax_from_jax_weights():
     with torch.no_grad():
         ta = actor(torch.from_numpy(obs)).numpy()
         tq = critic(torch.from_numpy(obs), torch.from_numpy(action))[:, 0].numpy()
-    assert difference(jax.jit(nets.actor)(actor_params, obs), ta)[1] <= 1e-6
-    assert difference(jax.jit(nets.critic)(critic_params, obs, action), tq)[1] <= 1e-6
+    assert difference(jax.jit(nets.actor)(actor_params, obs), ta)[1] <= FORWARD_RTOL
+    assert difference(jax.jit(nets.critic)(critic_params, obs, action), tq)[1] <= FORWARD_RTOL
 
 
 def test_forward_matches_jax_from_torch_weights():
@@ -79,8 +86,8 @@ def test_forward_matches_jax_from_torch_weights():
     with torch.no_grad():
         ta = agent.actor(torch.from_numpy(obs)).numpy()
         tq = agent.critic(torch.from_numpy(obs), torch.from_numpy(action))[:, 0].numpy()
-    assert difference(jax.jit(nets.actor)(actor_params, obs), ta)[1] <= 1e-6
-    assert difference(jax.jit(nets.critic)(critic_params, obs, action), tq)[1] <= 1e-6
+    assert difference(jax.jit(nets.actor)(actor_params, obs), ta)[1] <= FORWARD_RTOL
+    assert difference(jax.jit(nets.critic)(critic_params, obs, action), tq)[1] <= FORWARD_RTOL
 
 
 @given(st.lists(st.integers(1, 9), min_size=1, max_size=3), st.sampled_from([np.float32, np.float64]))
