@@ -9,10 +9,16 @@ tests/test_golden.py --write``) and shows, over 5 seeds, that learning is unchan
 The hashes are per machine: XLA compiles for the host CPU's instruction set, and float32
 sums round differently with other kernels (the same commit writes other numbers on an
 AMD EPYC than on an Intel Xeon). The file keeps one set per CPU fingerprint (vendor,
-model, the flags' digest, jaxlib). On a machine without its own set the test skips and
-says how to add one: ``python tests/test_golden.py --write`` run at the commit that
-last wrote the file, so that the new set pins that commit's numbers, not the current
-code's.
+model, the flags' digest, jaxlib) and names the commit whose numbers they pin
+(``pinned_code``). On a machine without its own set the test skips and says how to add
+one from that commit's code, so that the new set pins its numbers, not the current
+code's::
+
+    git worktree add /tmp/golden-code PINNED && python tests/test_golden.py --add-machine /tmp/golden-code
+
+A change that alters the numbers on purpose rewrites the file with ``--write`` (the
+current code, this machine's set only) and, once committed, sets ``pinned_code`` to that
+commit's hash in a follow-up commit.
 """
 
 from __future__ import annotations
@@ -63,23 +69,37 @@ def machine() -> str:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_golden_run(name, tmp_path):
-    sets = json.loads(GOLDEN.read_text())["machines"]
-    here = machine()
+    golden = json.loads(GOLDEN.read_text())
+    sets, here = golden["machines"], machine()
     if here not in sets:
-        pytest.skip(f"no golden hashes for this CPU ({here}); recorded: {sorted(sets)}. "
-                    "Add them with `python tests/test_golden.py --write` at the commit that last wrote "
-                    "tests/golden/runs.json")
+        pytest.skip(f"no golden hashes for this CPU ({here}); recorded: {sorted(sets)}. Add them: "
+                    f"git worktree add /tmp/golden-code {golden['pinned_code']} && "
+                    "python tests/test_golden.py --add-machine /tmp/golden-code")
     assert run_hashes(name, tmp_path / name) == sets[here][name]
 
 
-if __name__ == "__main__":
-    if sys.argv[1:] != ["--write"]:
-        sys.exit("usage: python tests/test_golden.py --write   (regenerates tests/golden/runs.json)")
+def _hashes_here() -> dict[str, dict[str, str]]:
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        out = {name: run_hashes(name, Path(tmp) / name) for name in sorted(CASES)}
-    sets = json.loads(GOLDEN.read_text())["machines"] if GOLDEN.exists() else {}
-    sets[machine()] = out  # this machine's set; the others are kept
-    GOLDEN.write_text(json.dumps({"machines": sets}, indent=2, sort_keys=True) + "\n")
+        return {name: run_hashes(name, Path(tmp) / name) for name in sorted(CASES)}
+
+
+if __name__ == "__main__":
+    usage = ("usage: python tests/test_golden.py --write              (new numbers: this machine's set only)\n"
+             "       python tests/test_golden.py --add-machine CODE   (this machine's set, from the checkout\n"
+             "                                                         CODE of the pinned commit)")
+    if sys.argv[1:2] == ["--add-machine"] and len(sys.argv) == 3:
+        code = Path(sys.argv[2]).resolve()
+        sys.path.insert(0, str(code))  # run_hashes imports ddpg_jax from the pinned checkout
+        golden = json.loads(GOLDEN.read_text())
+        golden["machines"][machine()] = _hashes_here()
+        import ddpg_jax
+
+        assert Path(ddpg_jax.__file__).resolve().is_relative_to(code), ddpg_jax.__file__
+    elif sys.argv[1:] == ["--write"]:
+        golden = {"pinned_code": "SET ME: the commit that writes this file", "machines": {machine(): _hashes_here()}}
+    else:
+        sys.exit(usage)
+    GOLDEN.write_text(json.dumps(golden, indent=2, sort_keys=True) + "\n")
     print(f"wrote {GOLDEN} for {machine()}")
