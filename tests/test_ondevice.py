@@ -4,9 +4,12 @@ a short learning check (slow).
 
 Numbers: on CPU, ``vmap(train)`` and separate ``train`` calls differ by an ulp where XLA
 batches a matrix-vector product differently (the actor's forward pass, from the third env
-step on); Adam then amplifies those ulps, so the comparison is within 1e-6 over the first
-updates and within 1e-3 (relative) over a whole short run. Everything the host driver
-does (segments, interrupts, resume) is bitwise.
+step on); Adam then amplifies those ulps. In float32 the comparison is within 1e-6 over
+the first updates and within 1e-3 (relative) over a whole short run (measured over the
+300 steps below: 2e-7 in the losses and 3e-6 in the final parameters on an AMD EPYC).
+In float64 the whole run, final parameters included, is within 1e-6 (measured: 2e-15 in
+the losses, 8e-14 in the parameters): the gap is float32's rounding, not a difference of
+semantics. Everything the host driver does (segments, interrupts, resume) is bitwise.
 """
 
 import json
@@ -17,6 +20,7 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -75,6 +79,37 @@ def test_vmap_equals_a_loop_of_runs():
         np.testing.assert_allclose(run.eval.returns, alone.eval.returns, rtol=1e-3)
 
 
+def _max_rel(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+@pytest.mark.slow
+def test_vmap_equals_a_loop_in_float64_over_the_whole_run():
+    """Without float32's rounding, the batched run and the lone runs are the same run
+    throughout: every curve and every final parameter within 1e-6 relative (measured:
+    under 1e-12). The float32 gaps above are rounding, not semantics."""
+    cfg = TINY.replace(total_steps=300, log_every=1, checkpoint_every=0, eval_every=100)
+    configs = [cfg.replace(actor_lr=lr, critic_lr=10 * lr) for lr in (1e-4, 3e-4)]
+    with jax.enable_x64(True):
+        keys = seed_keys(SEEDS)
+        many = train_many(cfg, keys, dtype=jnp.float64)
+        lrs = train_many(cfg, seed_keys([0, 0]), stack_hyperparams(configs, np.float64), dtype=jnp.float64)
+        assert many.losses.dtype == jnp.float64 and many.state.agent.step.shape == (2,)
+        for i, seed in enumerate(SEEDS):
+            alone = jax.jit(lambda k: train(cfg, k, dtype=jnp.float64))(jax.random.PRNGKey(seed))
+            lr_alone = jax.jit(lambda k, c=configs[i]: train(c, k, dtype=jnp.float64))(jax.random.PRNGKey(0))
+            for batched, lone in ((jax.tree.map(lambda x, i=i: x[i], many), alone),
+                                  (jax.tree.map(lambda x, i=i: x[i], lrs), lr_alone)):
+                for got, want in ((batched.losses, lone.losses),
+                                  (batched.episode_returns, lone.episode_returns),
+                                  (batched.eval.returns, lone.eval.returns),
+                                  *zip(jax.tree.leaves(batched.state.agent),
+                                       jax.tree.leaves(lone.state.agent), strict=True)):
+                    assert _max_rel(got, want) <= 1e-6
+        assert not np.array_equal(lrs.losses[0], lrs.losses[1])
+
+
 @pytest.mark.slow
 def test_vmapped_learning_rates_equal_the_config_values():
     cfg = TINY.replace(total_steps=300, log_every=1, checkpoint_every=0)
@@ -93,6 +128,7 @@ def test_vmapped_learning_rates_equal_the_config_values():
         np.testing.assert_allclose(many.episode_returns[1], run.episode_returns, rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_network_init_is_the_host_loops():
     ts = train_step_for(TINY, 3, 1)
     carry = jax.jit(make_runner(TINY).init)(jax.random.PRNGKey(7))

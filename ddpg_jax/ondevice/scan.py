@@ -48,7 +48,7 @@ class Carry(NamedTuple):
     env: PendulumState
     obs: jax.Array  # [obs_dim]: the observation ``action`` is for
     env_key: jax.Array  # split at each reset
-    ep_return: jax.Array  # float32 []: the current episode's return so far
+    ep_return: jax.Array  # []: the current episode's return so far (the run's dtype)
 
 
 class StepOut(NamedTuple):
@@ -131,20 +131,22 @@ def init_train_state(ts: TrainStep, key: jax.Array, hyperparams: Any = None) -> 
     return ts.init(key) if hyperparams is None else ts.init(key, hyperparams)
 
 
-def make_runner(config: Config, env: Pendulum | None = None) -> Runner:
-    """The pure pieces of an on-device run of ``config`` (see the module docstring).
+def make_runner(config: Config, env: Pendulum | None = None, dtype: Any = jnp.float32) -> Runner:
+    """The pure pieces of an on-device run of ``config`` (see the module docstring), in
+    ``dtype`` (float32; float64 needs ``jax_enable_x64`` and serves comparisons, e.g. vmap
+    against a loop without float32's rounding).
 
     Raises:
       ValueError: ``config.env_id`` has no JAX environment, or ``config.pixels``.
     """
     check_env(config.env_id, config.pixels)
-    env = env or make_pendulum()
-    ts = train_step_for(config, env.obs_dim, env.act_dim)
-    low = jnp.asarray(env.action_low, jnp.float32)
-    high = jnp.asarray(env.action_high, jnp.float32)
+    env = env or make_pendulum(dtype=dtype)
+    ts = train_step_for(config, env.obs_dim, env.act_dim, dtype)
+    low = jnp.asarray(env.action_low, dtype)
+    high = jnp.asarray(env.action_high, dtype)
     starts = eval_starts(config.env_id, config.eval_episodes, config.eval_seed)
 
-    def scale(action):  # envs.scale_action, in float32
+    def scale(action):  # envs.scale_action, in the run's dtype
         return low + (action + 1.0) * 0.5 * (high - low)
 
     def reset(env_key):
@@ -156,7 +158,7 @@ def make_runner(config: Config, env: Pendulum | None = None) -> Runner:
         train_state = init_train_state(ts, key, hyperparams)
         env_key, env_state, obs = reset(jax.random.fold_in(key, ENV_KEY_STREAM))
         train_state, action, _ = ts.first_action(train_state, obs)
-        return Carry(train_state, action, env_state, obs, env_key, jnp.zeros((), jnp.float32))
+        return Carry(train_state, action, env_state, obs, env_key, jnp.zeros((), dtype))
 
     def body(carry: Carry, _):
         env_state, next_obs, reward, terminated, truncated = env.step(carry.env, scale(carry.action))
@@ -192,7 +194,7 @@ def make_runner(config: Config, env: Pendulum | None = None) -> Runner:
             states, obs, reward, _, _ = jax.vmap(env.step)(states, env_action)
             return (states, obs, ret + reward, torque, upright), None
 
-        zeros = jnp.zeros((episodes,), jnp.float32)
+        zeros = jnp.zeros((episodes,), dtype)
         (_, _, ret, torque, upright), _ = jax.lax.scan(
             step, (states, obs, zeros, zeros, zeros), None, length=env.max_episode_steps)
         n = env.max_episode_steps  # Pendulum never terminates: every episode is this long
@@ -220,7 +222,7 @@ def segments(config: Config, start: int = 0) -> list[tuple[int, int, bool]]:
     return out
 
 
-def train(config: Config, key: jax.Array, hyperparams: Any = None) -> Result:
+def train(config: Config, key: jax.Array, hyperparams: Any = None, dtype: Any = jnp.float32) -> Result:
     """A whole run of ``config`` as pure JAX: ``jax.jit`` it, ``jax.vmap`` it over keys
     (``PRNGKey(seed)``) and stacked ``hyperparams``.
 
@@ -228,11 +230,12 @@ def train(config: Config, key: jax.Array, hyperparams: Any = None) -> Result:
       config: the run's config (its ``seed`` is not read: ``key`` is the seed).
       key: ``jax.random.PRNGKey(seed)``.
       hyperparams: float hyperparameters as arrays (None: the config's values).
+      dtype: float dtype of the run (``make_runner``).
 
     Returns:
       A ``Result``.
     """
-    runner = make_runner(config)
+    runner = make_runner(config, dtype=dtype)
     carry = runner.init(key, hyperparams)
     evals, outs = [], []
     if config.eval_every:
@@ -278,11 +281,12 @@ def seed_keys(seeds) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
 
 
-def train_many(config: Config, keys: jax.Array, hyperparams: Any = None) -> Result:
+def train_many(config: Config, keys: jax.Array, hyperparams: Any = None,
+               dtype: Any = jnp.float32) -> Result:
     """``jit(vmap(train))`` over ``keys [R, 2]`` (and stacked ``hyperparams``), with the runs
     axis sharded over the devices (``runs_sharding``)."""
     sharding = runs_sharding(keys.shape[0])
-    fn = jax.vmap(lambda k, h: train(config, k, h), in_axes=(0, None if hyperparams is None else 0))
+    fn = jax.vmap(lambda k, h: train(config, k, h, dtype), in_axes=(0, None if hyperparams is None else 0))
     if sharding is not None:
         keys = jax.device_put(keys, sharding)
         hyperparams = jax.device_put(hyperparams, sharding)
