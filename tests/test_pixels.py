@@ -81,3 +81,21 @@ def test_pixels_smoke_through_the_host_loop(tmp_path):
     assert len(losses) == 9 and all(math.isfinite(x) for x in losses), losses
     final = json.loads((tmp_path / "run" / "eval.json").read_text())
     assert math.isfinite(final["mean_return"]) and "pendulum_upright_share" not in final
+
+
+def test_rendering_frames_prints_no_display_warning():
+    """pygame's SDL, asked for no driver, probes a display and prints "XDG_RUNTIME_DIR is
+    invalid" where none is set; the pixel environment renders without one."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("SDL_VIDEODRIVER", "XDG_RUNTIME_DIR")}
+    code = ("from ddpg_jax.envs import make_env, pixels_id\n"
+            "env, _ = make_env(pixels_id('Pendulum-v1'))\n"
+            "env.reset(seed=0)\n"
+            "print(env.step([0.5])[0].shape)\n")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == f"({OBS},)"
+    assert "XDG_RUNTIME_DIR" not in r.stderr

@@ -11,6 +11,7 @@ upright share) do not apply, so the pixel id has none.
 
 from __future__ import annotations
 
+import os
 from collections import deque
 
 import gymnasium as gym
@@ -80,7 +81,10 @@ def register_pixels(env_id: str) -> None:
 
     def make(render_mode=None, **kwargs):
         # The frames are the observation, so the environment renders rgb_array whatever
-        # was asked; render() of the wrapper returns the same full-size frames.
+        # was asked; render() of the wrapper returns the same full-size frames. pygame's
+        # SDL needs no display for them (without a driver it prints a harmless but
+        # alarming "XDG_RUNTIME_DIR is invalid" line, as evaluation.render_video notes).
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         return PixelFrames(gym.make(base, render_mode="rgb_array", **kwargs).env)
 
     gym.register(env_id, entry_point=make, max_episode_steps=spec.max_episode_steps)
