@@ -98,6 +98,7 @@ def _flag(name: str, value) -> list[str]:
     return [] if value is None else [name, str(value)]
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(damage=damages, episodes=st.one_of(st.none(), numbers), seed=st.one_of(st.none(), st.none(), numbers),
        checkpoint=st.sampled_from([None, "checkpoints/step-0000000200.npz", "metrics.jsonl",

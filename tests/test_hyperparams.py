@@ -39,6 +39,7 @@ def test_derived_leaves_are_computed_in_double():
     assert set(FLOAT_FIELDS) <= set(hp._fields)
 
 
+@pytest.mark.slow
 def test_an_array_value_trains_as_that_value_in_the_config():
     """The run of the base config with CHANGED's values as arrays is the run of the config
     with CHANGED, bit for bit: no float hyperparameter is read from the config at trace."""

@@ -58,6 +58,7 @@ def test_loop_scales_actions_to_each_envs_bounds(tmp_path):
     np.testing.assert_allclose(seen.max(0), RecordingEnv.high, atol=0.15)
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_metrics(tmp_path):
     cfg = Config(total_steps=600, seed=3, **TINY)
     train(cfg, tmp_path / "a", quiet=True)
