@@ -173,6 +173,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     twin, delay, batch_norm, pixels = (config.twin_critics, config.policy_delay, config.batch_norm,
                                        config.pixels)
     sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
+    lr_decay, lr_final = config.lr_decay_steps, config.lr_final_fraction
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
 
     def optimizer(learning_rate) -> optax.GradientTransformation:
@@ -334,6 +335,10 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         """
         keys = update_keys(key) if draws else UpdateKeys(None, None, None, None)
         hyper = defaults if hyper is None else hyper
+        if lr_decay:  # traced only when on: the default update is the same program
+            left = jnp.clip(1.0 - state.step.astype(dtype) / lr_decay, 0.0, 1.0)
+            factor = lr_final + (1.0 - lr_final) * left
+            hyper = hyper._replace(actor_lr=hyper.actor_lr * factor, critic_lr=hyper.critic_lr * factor)
         if weights is None:
             weights = jnp.ones_like(batch.reward)
         target = td_target(state, batch, keys)

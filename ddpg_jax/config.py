@@ -12,6 +12,7 @@ The defaults of the algorithm's hyperparameters are the original tutorial's tabl
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import tomllib
@@ -74,6 +75,10 @@ class Config:
     """Scale the exploration noise down linearly over this many env steps, to noise_final_fraction of its size (0: constant noise, the tutorial's)."""
     noise_final_fraction: float = 0.1
     """The fraction of the exploration noise left after noise_decay_steps, in [0, 1]."""
+    lr_decay_steps: int = 0
+    """Scale both learning rates down linearly over this many updates, to lr_final_fraction of their values (0: constant, the tutorial's)."""
+    lr_final_fraction: float = 0.1
+    """The fraction of the learning rates left after lr_decay_steps updates, in [0, 1]."""
     bootstrap_on_truncation: bool = True
     """Bootstrap through time-limit truncations; False stores done = terminated or truncated, as the tutorial."""
     eval_every: int = 1_000
@@ -133,9 +138,10 @@ class Config:
         _positive(self, "total_steps", "batch_size", "buffer_size", "eval_episodes", "log_every")
         _non_negative(self, "warmup_steps", "eval_every", "seed", "eval_seed")
         _positive(self, "actor_lr", "critic_lr", "noise_scale")
-        _non_negative(self, "ou_theta", "noise_decay_steps")
-        if not 0.0 <= self.noise_final_fraction <= 1.0:
-            _fail(self, "noise_final_fraction", "a number in [0, 1]")
+        _non_negative(self, "ou_theta", "noise_decay_steps", "lr_decay_steps")
+        for name in ("noise_final_fraction", "lr_final_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                _fail(self, name, "a number in [0, 1]")
         _finite(self, "ou_mu")
         if not 1 <= self.learning_starts:
             _fail(self, "learning_starts", "an integer >= 1")
@@ -199,8 +205,10 @@ class Config:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted((k for k in values if k not in names), key=str)
         if unknown:
+            close = difflib.get_close_matches(str(unknown[0]), names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ValueError(
-                f"{source}: unknown field {_show(unknown[0])}; allowed fields: {', '.join(sorted(names))}"
+                f"{source}: unknown field {_show(unknown[0])}{hint}; allowed fields: {', '.join(sorted(names))}"
             )
         values = dict(values)
         if isinstance(values.get("hidden_sizes"), list):

@@ -167,3 +167,33 @@ def test_probe_actor_finds_the_better_action():
     assert abs(mu - best) < abs(mu0 - best)
     q_best = agent.networks.critic(state.critic_params, jnp.ones(1), jnp.array([best]))
     assert float(q_best) == pytest.approx(1.0, abs=0.05)
+
+
+def test_learning_rates_decay_linearly_over_the_updates():
+    """``lr_decay_steps = 8``, ``lr_final_fraction = 0.25``: the update at step k is the
+    plain update with both learning rates scaled by 0.25 + 0.75 max(1 - k/8, 0)."""
+    from ddpg_jax.hyperparams import hyperparams_of
+
+    plain_cfg = Config(hidden_sizes=(8, 8))
+    decayed = make_agent(plain_cfg.replace(lr_decay_steps=8, lr_final_fraction=0.25), 3, 1)
+    plain = make_agent(plain_cfg, 3, 1)
+    rng = np.random.default_rng(1)
+    b = Batch(*(rng.normal(size=s).astype(np.float32) for s in ((16, 3), (16, 1), (16,), (16, 3))),
+              discount=np.full(16, 0.99, np.float32))
+    base = hyperparams_of(plain_cfg)
+    state = plain.init(jax.random.PRNGKey(0))
+    for k in (0, 1, 4, 8, 12):
+        at_k = state._replace(step=jnp.asarray(k, jnp.int32))
+        factor = 0.25 + 0.75 * max(1 - k / 8, 0.0)
+        scaled = base._replace(actor_lr=np.float32(base.actor_lr * factor),
+                               critic_lr=np.float32(base.critic_lr * factor))
+        got, _ = jax.jit(decayed.update)(KEY, at_k, b)
+        want, _ = jax.jit(plain.update)(KEY, at_k, b, None, scaled)
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-8), got, want)
+        moved, _ = jax.jit(plain.update)(KEY, at_k, b)
+        if factor < 1:  # and it is not the plain update
+            assert not np.allclose(jax.tree.leaves(moved.actor_params)[0], jax.tree.leaves(got.actor_params)[0])
+    with pytest.raises(ValueError, match="lr_final_fraction=2.0 is invalid"):
+        Config(lr_final_fraction=2.0)
+    with pytest.raises(ValueError, match="lr_decay_steps=-1 is invalid"):
+        Config(lr_decay_steps=-1)

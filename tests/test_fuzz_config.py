@@ -62,7 +62,8 @@ def _names_a_field(msg: str, changed) -> bool:
 
 
 def _check_error(msg: str, changed) -> None:
-    assert "\n" not in msg and len(msg) < 600, msg
+    # One line; an unknown field's message lists the allowed fields (44 names, ~620 chars).
+    assert "\n" not in msg and len(msg) < 800, msg
     assert _names_a_field(msg, changed), (msg, changed)
 
 
@@ -178,6 +179,8 @@ def test_unreadable_config_files(tmp_path):
 def test_known_bad_values(changes, field):
     msg = _classify({**TINY, **changes})
     assert isinstance(msg, str), msg
+    if field == "gammma":  # a misspelt field gets the nearest name
+        assert "(did you mean 'gamma'?)" in msg, msg
     assert msg.startswith(f"fuzz: {field}=") or f"unknown field '{field}'" in msg, msg
     _check_error(msg, [field])
 

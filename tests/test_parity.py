@@ -164,6 +164,16 @@ def test_training_run_float64_decaying_noise():
     assert report.ok, parity.format_training(report)
 
 
+@pytest.mark.slow
+def test_training_run_float64_decaying_learning_rates():
+    """Both learning rates scaled down to a fifth over the first 300 updates."""
+    config = Config(hidden_sizes=(64, 64), lr_decay_steps=300, lr_final_fraction=0.2,
+                    total_steps=600)
+    report = parity.compare_training(config, dtype="float64")
+    assert len(report.jax_returns) == 3
+    assert report.ok, parity.format_training(report)
+
+
 def test_replayed_draws_catch_an_update_the_jax_step_did_not_do():
     from ddpg_jax import torch_ref
 

@@ -87,6 +87,9 @@ class DDPG:
         self.target_policy_noise = config.target_policy_noise
         self.target_noise_clip = config.target_noise_clip
         self.policy_delay = config.policy_delay
+        self.learning_rates = {"actor": config.actor_lr, "critic": config.critic_lr}
+        self.lr_decay_steps = config.lr_decay_steps
+        self.lr_final_fraction = config.lr_final_fraction
         self.dtype = dtype
         self.updates = 0  # number of update() calls so far
 
@@ -152,6 +155,13 @@ class DDPG:
           (scalars), ``target_q: [B, 1]`` (the critics' regression target) and
           ``td_error: [B, 1]`` (``target_q - Q`` before the critic's step), detached.
         """
+        if self.lr_decay_steps:  # linearly down to lr_final_fraction over lr_decay_steps updates
+            left = min(max(1.0 - self.updates / self.lr_decay_steps, 0.0), 1.0)
+            factor = self.lr_final_fraction + (1.0 - self.lr_final_fraction) * left
+            for name, optimizer in (("actor", self.actor_optimizer), ("critic", self.critic_optimizer),
+                                    ("critic", self.critic2_optimizer)):
+                for group in optimizer.param_groups if optimizer is not None else ():
+                    group["lr"] = self.learning_rates[name] * factor
         target_q = self.target_q(batch, target_noise)
         critic_loss, current_q = self._critic_step(self.critic, self.critic_optimizer, batch,
                                                    target_q, weights)
