@@ -155,20 +155,14 @@ def test_training_run_float64_gaussian_tutorial_done_and_warmup():
 
 
 @pytest.mark.slow
-def test_training_run_float64_decaying_noise():
-    """OU noise scaled down to a fifth of its size over the first 500 steps."""
-    config = Config(hidden_sizes=(64, 64), noise_decay_steps=500, noise_final_fraction=0.2,
-                    total_steps=600)
-    report = parity.compare_training(config, dtype="float64")
-    assert len(report.jax_returns) == 3
-    assert report.ok, parity.format_training(report)
-
-
-@pytest.mark.slow
-def test_training_run_float64_decaying_learning_rates():
-    """Both learning rates scaled down to a fifth over the first 300 updates."""
-    config = Config(hidden_sizes=(64, 64), lr_decay_steps=300, lr_final_fraction=0.2,
-                    total_steps=600)
+@pytest.mark.parametrize("decay", [
+    # OU noise scaled down to a fifth of its size over the first 500 steps.
+    {"noise_decay_steps": 500, "noise_final_fraction": 0.2},
+    # Both learning rates scaled down to a fifth over the first 300 updates.
+    {"lr_decay_steps": 300, "lr_final_fraction": 0.2},
+], ids=["noise", "learning_rates"])
+def test_training_run_float64_decaying(decay):
+    config = Config(hidden_sizes=(64, 64), total_steps=600, **decay)
     report = parity.compare_training(config, dtype="float64")
     assert len(report.jax_returns) == 3
     assert report.ok, parity.format_training(report)

@@ -59,3 +59,14 @@ def test_the_shipped_presets_load_and_the_tuned_one_changes_what_the_readme_says
     assert "--config experiments/final_return/pendulum_tuned.toml" in section
     for path in sorted(folder.glob("*.toml")):
         Config.from_toml(path)  # every shipped config file is a valid config
+
+
+def test_the_environment_configs_load_and_name_their_environments():
+    from ddpg_jax.config import Config
+
+    configs = {p.stem: Config.from_toml(p) for p in sorted((ROOT / "experiments" / "envs").glob("*.toml"))}
+    assert configs["mountaincar"].env_id == "MountainCarContinuous-v0"
+    bipedal = configs["bipedal_td3"]
+    assert bipedal.env_id == "BipedalWalker-v3" and bipedal.twin_critics and bipedal.policy_delay == 2
+    assert bipedal.target_policy_noise == 0.2
+    assert configs["pendulum_pixels"].pixels
