@@ -65,6 +65,12 @@ def run_seeds(config: Path, root: Path, seeds: list[int], parallel: int) -> None
         reap()
 
 
+def algorithm(config: dict) -> str:
+    """"TD3" when all three of TD3's switches are on, "DDPG" otherwise (with pixels said)."""
+    td3 = config["twin_critics"] and config["target_policy_noise"] > 0 and config["policy_delay"] > 1
+    return ("TD3" if td3 else "DDPG") + (" from pixels" if config.get("pixels") else "")
+
+
 def plot(out: Path, per_seed: dict, title: str, solved: float) -> None:
     import matplotlib
 
@@ -122,7 +128,7 @@ def main() -> None:
                  f"{config['total_steps']} env steps).")
     (out / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot(out / "curves.png", per_seed, f"DDPG on {config['env_id']} ({stem})", args.solved)
+    plot(out / "curves.png", per_seed, f"{algorithm(config)} on {config['env_id']} ({stem})", args.solved)
     print(f"wrote {out}")
 
 
