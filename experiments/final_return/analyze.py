@@ -44,10 +44,11 @@ from ablate import GROUPS, RUNS  # noqa: E402
 
 NEVER = 21_000
 SEEDS = list(range(10))
+HOST_SEEDS = 100  # preset.py's rows: any seeds below this
 POLICY_ROWS = None  # every row
 # curves_first.png, committed, shows the first analysis's curves: the defaults, nstep3, the
 # first preset (critic_lr and n_step only) and cleanrl_like, whose runs are not on disk.
-CURVE_ROWS = ("defaults_alone", "ou_decay_10k", "nstep3_critic_lr_3e-4_ou_decay_10k", "pendulum_tuned")
+CURVE_ROWS = ("defaults_alone", "tutorial_defaults", "pendulum_tuned_const_lr", "pendulum_tuned")
 TD3_ROWS = ("defaults_alone", "twin_critics", "twin_smoothing", "td3")
 # Names the committed summary.json used before: the first preset (critic_lr = 3e-4 and
 # n_step = 3 only, host loop) was the row "preset".
@@ -62,7 +63,7 @@ def rows() -> dict[str, Path]:
             if (RUNS / group / f"{row}-seed0" / "eval.json").exists():
                 out[row] = RUNS / group
     for preset in sorted((HERE / "runs").glob("*_host")):  # preset.py's host-loop runs
-        if (preset / "preset-seed0" / "eval.json").exists():
+        if any(preset.glob("preset-seed*/eval.json")):  # seeds 0-9, or others (e.g. 10-19)
             out[preset.name.removesuffix("_host")] = preset
     # The defaults again, trained as the 10-run batch of experiments/reproducibility.
     again = HERE.parent / "reproducibility" / "runs" / "trials" / "trial-0000"
@@ -80,8 +81,10 @@ def run_dir(group_dir: Path, row: str, seed: int) -> Path:
 
 
 def seeds_of(group_dir: Path, row: str) -> list[int]:
-    """The seeds of a row whose runs have finished (10 for most, 5 for the TD3 steps)."""
-    return [s for s in SEEDS if (run_dir(group_dir, row, s) / "eval.json").exists()]
+    """The seeds of a row whose runs have finished (10 for most, 5 for the TD3 steps; a
+    host row may hold seeds beyond 0-9, e.g. 10-19)."""
+    candidates = range(HOST_SEEDS) if group_dir.name.endswith("_host") else SEEDS
+    return [s for s in candidates if (run_dir(group_dir, row, s) / "eval.json").exists()]
 
 
 def run_figures(path: Path) -> dict:

@@ -25,8 +25,10 @@ def main() -> None:
     parser.add_argument("--preset", type=Path, default=HERE / "pendulum_tuned.toml")
     parser.add_argument("--seeds", type=int, nargs="*", default=list(range(10)))
     parser.add_argument("--parallel", type=int, default=2)
+    parser.add_argument("--name", default=None,
+                        help="the row's name (default: the preset file's stem), e.g. for other seeds")
     args = parser.parse_args()
-    root = HERE / "runs" / f"{args.preset.stem}_host"
+    root = HERE / "runs" / f"{args.name or args.preset.stem}_host"
     todo = [s for s in args.seeds if not (root / f"preset-seed{s}" / "eval.json").exists()]
     running: list[tuple[int, subprocess.Popen]] = []
     t0 = time.perf_counter()
