@@ -43,11 +43,12 @@ def seed_summary(run_dir: Path, solved: float) -> dict:
 
 def run_seeds(config: Path, root: Path, seeds: list[int], parallel: int) -> None:
     todo = [s for s in seeds if not (root / f"seed{s}" / "eval.json").exists()]
-    running: list[tuple[int, float, subprocess.Popen]] = []
+    running: list[tuple[int, float, subprocess.Popen, object]] = []
 
     def reap() -> None:
-        seed, t0, proc = running.pop(0)
+        seed, t0, proc, log = running.pop(0)
         code = proc.wait()
+        log.close()
         print(f"seed {seed}: exit {code} after {time.perf_counter() - t0:.0f} s", flush=True)
         if code:
             raise SystemExit(f"seed {seed} failed (exit {code}); its log: {root / f'seed{seed}.log'}")
@@ -56,11 +57,11 @@ def run_seeds(config: Path, root: Path, seeds: list[int], parallel: int) -> None
         while len(running) >= parallel:
             reap()
         root.mkdir(parents=True, exist_ok=True)
-        log = open(root / f"seed{seed}.log", "w")  # noqa: SIM115 - closed with the process
+        log = open(root / f"seed{seed}.log", "w")  # noqa: SIM115 - closed in reap()
         running.append((seed, time.perf_counter(), subprocess.Popen(
             [sys.executable, "-m", "ddpg_jax.cli", "train", "--config", str(config), "--seed", str(seed),
              "--run-dir", str(root / f"seed{seed}"), "--overwrite", "--no-progress"],
-            stdout=log, stderr=subprocess.STDOUT)))
+            stdout=log, stderr=subprocess.STDOUT), log))
     while running:
         reap()
 
