@@ -17,9 +17,7 @@ and trains those trials again from the start. Finished trials are never run agai
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 import os
 import subprocess
 import sys
@@ -35,8 +33,9 @@ from ddpg_jax.config import Config
 from ddpg_jax.console import TrainingInterrupted
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import bootstrap_ci
-from ddpg_jax.sweep.spec import Param, SweepSpec
+from ddpg_jax.sweep.spec import SweepSpec
 from ddpg_jax.sweep.storage import Claims, open_storage, redact
+from ddpg_jax.sweep.study import open_study, suggest
 
 TRIALS_DIR = "trials"
 BASELINE_TRIAL = -1  # the claim of the host-loop baseline, taken by one worker
@@ -51,67 +50,6 @@ def _write_summary(sweep_dir: Path, summary: dict[str, Any]) -> None:
     directory = trial_dir(sweep_dir, summary["number"])
     directory.mkdir(parents=True, exist_ok=True)  # a trial that failed early has none yet
     write_atomic(directory / "trial.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
-
-
-def fingerprint(spec: SweepSpec) -> dict[str, Any]:
-    """What must match for a study to be continued by this sweep file."""
-    return {"base": spec.base, "space": [dataclasses.asdict(p) for p in spec.space],
-            "sampler": spec.sampler, "trials": spec.trials, "seeds": list(spec.seeds),
-            "total_steps": spec.total_steps, "metric": spec.metric, "direction": spec.direction,
-            "loop": spec.loop}
-
-
-def _sampler(spec: SweepSpec):
-    import optuna
-
-    if spec.sampler == "tpe":
-        return optuna.samplers.TPESampler(seed=spec.sampler_seed)
-    return optuna.samplers.RandomSampler(seed=spec.sampler_seed)  # grid: every value is fixed
-
-
-def open_study(spec: SweepSpec, storage, name: str, wait_seconds: float = 120.0):
-    """The study ``name``: created with all its trials enqueued by exactly one worker,
-    loaded by the others (who wait for the enqueueing to finish).
-
-    Raises:
-      ValueError: the study exists but was made from a different sweep file.
-    """
-    import optuna
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    try:
-        study = optuna.create_study(storage=storage, study_name=name, direction=spec.direction,
-                                    sampler=_sampler(spec))
-        study.set_user_attr("ddpg_jax_spec", fingerprint(spec))
-        for point in (spec.grid() if spec.sampler == "grid" else [{}] * spec.trials):
-            study.enqueue_trial(point)
-        study.set_user_attr("ddpg_jax_enqueued", spec.trials)
-        return study
-    except optuna.exceptions.DuplicatedStudyError:
-        pass
-    study = optuna.load_study(study_name=name, storage=storage, sampler=_sampler(spec))
-    deadline = time.monotonic() + wait_seconds
-    while "ddpg_jax_enqueued" not in study.user_attrs:
-        if time.monotonic() > deadline:
-            raise ValueError(f"study {name!r} exists but its trials were never enqueued (the "
-                             "worker that created it stopped first); allowed: --study NEW_NAME")
-        time.sleep(0.5)
-    theirs = study.user_attrs.get("ddpg_jax_spec")
-    if theirs != json.loads(json.dumps(fingerprint(spec))):
-        differ = [k for k in fingerprint(spec) if (theirs or {}).get(k) != json.loads(json.dumps(fingerprint(spec)))[k]]
-        raise ValueError(f"study {name!r} was made from another sweep file (it differs in "
-                         f"{', '.join(differ) or 'its origin'}); allowed: the same sweep file, "
-                         "or --study NEW_NAME for a new study")
-    return study
-
-
-def _suggest(trial, p: Param) -> Any:
-    integer = isinstance(getattr(Config(), p.name), int) and not isinstance(getattr(Config(), p.name), bool)
-    if p.kind in ("grid", "choice"):
-        return trial.suggest_categorical(p.name, list(p.values))
-    if integer:
-        return trial.suggest_int(p.name, math.ceil(p.low), math.floor(p.high), log=p.kind == "log_uniform")
-    return trial.suggest_float(p.name, p.low, p.high, log=p.kind == "log_uniform")
 
 
 class Worker:
@@ -172,7 +110,7 @@ class Worker:
 
         by_key: dict[str, list] = {}
         for trial in trials:
-            params = {p.name: _suggest(trial, p) for p in self.spec.space}
+            params = {p.name: suggest(trial, p) for p in self.spec.space}
             trial.set_user_attr("seeds", list(self.spec.seeds))
             config = self.spec.config(params, self.spec.seeds[0]).to_dict()
             key = json.dumps({k: v for k, v in config.items() if k not in ("seed", *HYPER_FIELDS)},
