@@ -11,7 +11,7 @@ from typing import Any
 
 from ddpg_jax import compile_cache
 
-PACKAGES = ("ddpg_jax", "jax", "jaxlib", "flax", "optax", "gymnasium", "numpy", "torch",
+PACKAGES = ("ddpg_jax", "jax", "jaxlib", "ml_dtypes", "flax", "optax", "gymnasium", "numpy", "torch",
             "tensorboardX")
 
 

@@ -125,7 +125,8 @@ def test_version_and_info():
     assert r.returncode == 0 and r.stdout.startswith("ddpg-jax 0.")
     r = cli("info")
     assert r.returncode == 0, r.stderr
-    for name in ("jax", "jaxlib", "flax", "optax", "gymnasium", "torch", "devices", "compile cache"):
+    for name in ("jax", "jaxlib", "ml_dtypes", "flax", "optax", "gymnasium", "torch", "devices",
+                 "compile cache"):
         assert any(line.startswith(name + " ") for line in r.stdout.splitlines()), name
 
 

@@ -53,8 +53,9 @@ def test_the_shipped_presets_load_and_the_tuned_one_changes_what_the_readme_says
     tuned = Config.from_toml(folder / "pendulum_tuned.toml")
     changed = {k: v for k, v in vars(tuned).items() if v != getattr(Config(), k)}
     # lr_final_fraction = 0.1 is written out in the file, and is also the default.
-    assert changed == {"critic_lr": 3e-4, "n_step": 3, "noise_decay_steps": 10_000,
-                       "noise_final_fraction": 0.3, "lr_decay_steps": 20_000}
+    assert changed == {"critic_lr": 3e-4, "n_step": 3, "warmup_steps": 1000,
+                       "noise_decay_steps": 10_000, "noise_final_fraction": 0.3,
+                       "lr_decay_steps": 20_000}
     assert tuned.lr_final_fraction == 0.1
     section = (ROOT / "README.md").read_text().split("### A tuned preset", 1)[1].split("\n## ", 1)[0]
     assert "--config experiments/final_return/pendulum_tuned.toml" in section

@@ -48,7 +48,13 @@ HOST_SEEDS = 100  # preset.py's rows: any seeds below this
 POLICY_ROWS = None  # every row
 # curves_first.png, committed, shows the first analysis's curves: the defaults, nstep3, the
 # first preset (critic_lr and n_step only) and cleanrl_like, whose runs are not on disk.
-CURVE_ROWS = ("defaults_alone", "tutorial_defaults", "pendulum_tuned_const_lr", "pendulum_tuned")
+CURVE_ROWS = ("defaults_alone", "tutorial_defaults", "pendulum_tuned_const_lr",
+              "pendulum_tuned_no_warmup", "pendulum_tuned")
+# Rows pooled over their seed sets (0-9, 10-19, 20-29): row -> the rows it joins.
+POOLED = {
+    f"{preset}_seeds0-29": (preset, f"{preset}_seeds10-19", f"{preset}_seeds20-29")
+    for preset in ("pendulum_tuned", "pendulum_tuned_no_warmup")
+}
 TD3_ROWS = ("defaults_alone", "twin_critics", "twin_smoothing", "td3")
 # Names the committed summary.json used before: the first preset (critic_lr = 3e-4 and
 # n_step = 3 only, host loop) was the row "preset".
@@ -98,6 +104,10 @@ def run_figures(path: Path) -> dict:
             "final_upright_share": final.get("pendulum_upright_share"),
             "to200": to200, "to150": first_step_at_or_above(steps, returns, -150.0),
             "dips": bool(after) and min(after) < -200.0,
+            # Start 6 of the 10 fixed starts needs a second swing (below -200 in all 240 runs on
+            # disk when this was written);
+            # a second start below -200 is an extra swing the run settled on.
+            "starts_below_-200": sum(r < -200.0 for r in final["returns"]),
             "worst_after_8000": min(r for s, r in zip(steps, returns, strict=True) if s > 8000)}
 
 
@@ -111,6 +121,7 @@ def summarize(figures: list[dict]) -> dict:
     return {"steps_to_-200": stat(to200), "never_-200": sum(f["to200"] is None for f in figures),
             "steps_to_-150": stat(to150), "never_-150": sum(f["to150"] is None for f in figures),
             "final_return": stat(finals), "dips": sum(f["dips"] for f in figures),
+            "extra_swings": sum(f.get("starts_below_-200", 0) > 1 for f in figures),
             "below_-150_after_8000": sum(f["worst_after_8000"] < -150 for f in figures),
             "worst_after_8000": min(f["worst_after_8000"] for f in figures), "runs": len(figures)}
 
@@ -178,7 +189,7 @@ def main() -> None:
         old = json.loads(summary_path.read_text())
         for row, summary in old["rows"].items():
             name = RENAMED.get(row, row)
-            if name not in found:
+            if name not in found and name not in POOLED:  # (pooled rows are recomputed)
                 per_row[name], per_run[name] = summary, old["runs"][row]
                 recorded.add(name)
         for row, rs in old["policies"].items():
@@ -189,6 +200,9 @@ def main() -> None:
         per_row[row] = summarize(figures)
         for figure, seed in zip(figures, seeds_of(group_dir, row), strict=True):
             figure["seed"] = seed
+    for row, members in POOLED.items():
+        if all(m in per_run for m in members):
+            per_row[row] = summarize([f for m in members for f in per_run[m]])
     for row in [] if args.no_policies else found if chosen is None else chosen:
         if row in found:
             readings[row] = [policy_reading(run_dir(found[row], row, s)) for s in seeds_of(found[row], row)]
@@ -196,12 +210,13 @@ def main() -> None:
         print(f"kept from summary.json (no runs on disk): {', '.join(sorted(recorded))}")
     summary_path.write_text(json.dumps(
         {"rows": per_row, "policies": readings, "runs": per_run}, indent=2) + "\n")
-    lines = ["| row | steps to -200 | steps to -150 | final return | dips below -200 | runs below -150 after 8 000 |",
-             "|---|---:|---:|---:|---:|---:|"]
+    lines = ["| row | steps to -200 | steps to -150 | final return | dips below -200 | runs below -150 after 8 000 | runs with an extra swing |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
     for row, s in per_row.items():
         lines.append(f"| {row} | {cell(s, 'steps_to_-200', never='never_-200')} | "
                      f"{cell(s, 'steps_to_-150', never='never_-150')} | {cell(s, 'final_return', '{:.1f}')} | "
-                     f"{s['dips']} / {s['runs']} | {s['below_-150_after_8000']} / {s['runs']} |")
+                     f"{s['dips']} / {s['runs']} | {s['below_-150_after_8000']} / {s['runs']} | "
+                     f"{s['extra_swings'] if 'extra_swings' in s else '-'} |")
     if readings:
         lines += ["", "| row | seed | final return | first 100 steps | last 100 steps | hold mean abs θ (rad) | Q(upright) | true discounted return from upright |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|"]
