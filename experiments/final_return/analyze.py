@@ -48,7 +48,7 @@ HOST_SEEDS = 100  # preset.py's rows: any seeds below this
 POLICY_ROWS = None  # every row
 # curves_first.png, committed, shows the first analysis's curves: the defaults, nstep3, the
 # first preset (critic_lr and n_step only) and cleanrl_like, whose runs are not on disk.
-CURVE_ROWS = ("defaults_alone", "tutorial_defaults", "pendulum_tuned_const_lr",
+CURVE_ROWS = ("defaults_alone", "tutorial_defaults", "cleanrl_like", "pendulum_tuned_const_lr",
               "pendulum_tuned_no_warmup", "pendulum_tuned")
 # Rows pooled over their seed sets (0-9, 10-19, 20-29): row -> the rows it joins.
 POOLED = {
