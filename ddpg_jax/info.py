@@ -11,8 +11,8 @@ from typing import Any
 
 from ddpg_jax import compile_cache
 
-PACKAGES = ("ddpg_jax", "jax", "jaxlib", "ml_dtypes", "flax", "optax", "gymnasium", "numpy", "torch",
-            "tensorboardX")
+PACKAGES = ("ddpg_jax", "jax", "jaxlib", "ml_dtypes", "flax", "optax", "gymnasium", "numpy",
+            "torch", "tensorboardX")
 
 
 def versions() -> dict[str, str | None]:
