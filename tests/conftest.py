@@ -19,7 +19,7 @@ from ddpg_jax import compile_cache  # noqa: E402
 # Under pytest-xdist (`-n 2`) each worker keeps a cache directory of its own: JAX writes an
 # entry in place, and a worker must not read one that the other is still writing. The
 # variable is inherited by the CLI subprocesses the tests start.
-_worker = os.environ.get("PYTEST_XDIST_WORKER")
-if _worker and compile_cache.cache_dir() is not None:
-    os.environ[compile_cache.ENV_VAR] = str(compile_cache.cache_dir() / f"pytest-{_worker}")
+_worker, _cache = os.environ.get("PYTEST_XDIST_WORKER"), compile_cache.cache_dir()
+if _worker and _cache is not None:
+    os.environ[compile_cache.ENV_VAR] = str(_cache / f"pytest-{_worker}")
 compile_cache.enable()

@@ -14,7 +14,9 @@ Per run, from its evaluation curve (10 fixed starts every 1 000 steps, determini
 the device's JAX Pendulum for on-device runs) and eval.json (the final policy in real
 Gymnasium): steps to -200 and to -150 (first evaluation at or above; a run that never
 gets there counts as 21 000, and the table says how many), the final return, whether the
-run dips below -200 after first reaching it, and its worst evaluation after 8 000 steps.
+run dips below -200 after first reaching it, its worst evaluation after 8 000 steps, and
+whether its final policy takes an extra swing (a second start below -200). ``POOLED``
+rows join a preset's three sets of 10 seeds.
 
 Per final policy (of every row, or the rows named in ``POLICY_ROWS``), in Gymnasium from
 the same 10 starts: the return of the first 100 steps (the swing-up) and of the last 100
@@ -104,9 +106,8 @@ def run_figures(path: Path) -> dict:
             "final_upright_share": final.get("pendulum_upright_share"),
             "to200": to200, "to150": first_step_at_or_above(steps, returns, -150.0),
             "dips": bool(after) and min(after) < -200.0,
-            # Start 6 of the 10 fixed starts needs a second swing (below -200 in all 240 runs on
-            # disk when this was written);
-            # a second start below -200 is an extra swing the run settled on.
+            # Start 6 of the 10 fixed starts needs a second swing (below -200 in all 240 runs
+            # on disk when this was written); a second start below -200 is an extra swing.
             "starts_below_-200": sum(r < -200.0 for r in final["returns"]),
             "worst_after_8000": min(r for s, r in zip(steps, returns, strict=True) if s > 8000)}
 
