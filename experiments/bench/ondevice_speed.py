@@ -16,7 +16,12 @@ run after ``learning_starts``, so every step updates.
 The default config (Pendulum-v1, batch 128, hidden 256-256, buffer 100 000). The share of
 the machine's batched-matmul rate: XLA's FLOPs of one train step (``ts.step``) times the
 aggregate env steps/s, over the rate of a jitted chain of ``[R, 128, 256] x [R, 256, 256]``
-products with R = 8.
+products with R = 8. The rate the 8-run goal (``GOAL_8_RUNS`` env steps/s) needs is set
+beside two ceilings measured in the same rounds: that batched-matmul rate, and numpy's
+(OpenBLAS, all cores) on one 2048 x 2048 x 2048 product, the most favourable shape for a
+BLAS, as a bound on what any kernel reaches on the machine. A step's overhead is its
+time beyond the update alone, timed two ways: dispatched from Python one update at a
+time (async), and 300 updates inside one ``lax.scan`` (no dispatch at all).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[2]
 VARIANTS = [("device_1", 1, 1500, False), ("device_8", 8, 400, False),
             ("device_8_sharded", 8, 400, True), ("device_32", 32, 120, False),
             ("device_32_sharded", 32, 120, True)]
+GOAL_8_RUNS = 870  # aggregate env steps/s of 8 vmapped runs, the on-device issue's goal on 2 cores
 
 _LOOP = """
 import json, sys
@@ -94,18 +100,34 @@ def worker(sharded: bool) -> None:
                         for s in ((128, 3), (128, 1), (128,), (128, 3), (128,))))
         agent = [jax.jit(ts.init)(jax.random.PRNGKey(1)).agent]
         agent[0], _ = update(jax.random.PRNGKey(0), agent[0], batch)
+
+        def update_chain(a):  # the same update in a scan: its arithmetic without dispatch
+            def body(a, _):
+                return ts.agent.update(jax.random.PRNGKey(0), a, batch)[0], None
+            return jax.lax.scan(body, a, None, length=300)[0]
+
+        update_scan = jax.jit(update_chain, donate_argnums=0).lower(agent[0]).compile()
+        agent[0] = update_scan(agent[0])
     print(json.dumps({"ready": sorted(ready), **extra}), flush=True)
     for line in sys.stdin:
         name = line.strip()
         if name == "matmul":
             print(json.dumps({"matmul_gflops": batched_matmul_gflops()}), flush=True)
             continue
+        if name == "blas":
+            print(json.dumps({"blas_gflops": blas_gflops()}), flush=True)
+            continue
         if name == "update":  # the arithmetic alone: updates with async dispatch
             t0 = time.perf_counter()
             for _ in range(300):
                 agent[0], _ = update(jax.random.PRNGKey(0), agent[0], batch)
             jax.block_until_ready(agent[0])
-            print(json.dumps({"update_us": (time.perf_counter() - t0) / 300 * 1e6}), flush=True)
+            update_us = (time.perf_counter() - t0) / 300 * 1e6
+            t0 = time.perf_counter()
+            agent[0] = update_scan(agent[0])
+            jax.block_until_ready(agent[0])
+            print(json.dumps({"update_us": update_us, "update_scan_us": (time.perf_counter() - t0) / 300 * 1e6}),
+                  flush=True)
             continue
         fn, carry, runs, steps, compile_s = ready[name]
         t0 = time.perf_counter()
@@ -131,6 +153,20 @@ def batched_matmul_gflops(runs: int = 8, n: int = 100) -> float:
     t0 = time.perf_counter()
     chain(x, w).block_until_ready()
     return n * runs * 2 * 128 * 256 * 256 / (time.perf_counter() - t0) / 1e9
+
+
+def blas_gflops(n: int = 2048, repeats: int = 3) -> float:
+    """numpy's rate on one ``n``-cubed float32 product, the best of ``repeats``."""
+    import numpy as np
+
+    a = np.random.default_rng(0).random((n, n), np.float32)
+    a @ a
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ a
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n**3 / best / 1e9
 
 
 def start_worker(sharded: bool) -> tuple[subprocess.Popen, dict]:
@@ -172,7 +208,8 @@ def main() -> None:
 
     plain, info = start_worker(False)
     sharded, _ = start_worker(True)
-    rows: dict[str, list[float]] = {"host_loop": [], "matmul_gflops": [], "update_us": []}
+    rows: dict[str, list[float]] = {"host_loop": [], "matmul_gflops": [], "blas_gflops": [], "update_us": [],
+                                    "update_scan_us": []}
     compile_s: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as workdir:
         for r in range(args.rounds):
@@ -182,7 +219,10 @@ def main() -> None:
                 rows.setdefault(name, []).append(got["sps"])
                 compile_s[name] = got["compile_s"]
             rows["matmul_gflops"].append(ask(plain, "matmul")["matmul_gflops"])
-            rows["update_us"].append(ask(plain, "update")["update_us"])
+            rows["blas_gflops"].append(ask(plain, "blas")["blas_gflops"])
+            got = ask(plain, "update")
+            rows["update_us"].append(got["update_us"])
+            rows["update_scan_us"].append(got["update_scan_us"])
             print(f"round {r + 1}/{args.rounds}: " + ", ".join(f"{k} {v[-1]:.0f}" for k, v in rows.items()),
                   flush=True)
     for proc in (plain, sharded):
@@ -198,10 +238,17 @@ def main() -> None:
         "runs8_share_of_batched_matmul_rate_per_round": shares,
         "device_1_overhead_us_per_step_beyond_update": 1e6 / med["device_1"] - med["update_us"],
         "host_loop_overhead_us_per_step_beyond_update": 1e6 / med["host_loop"] - med["update_us"],
+        # Against the update in a scan, per round (the dispatched update swings with the host's speed).
+        "device_1_overhead_us_per_step_beyond_update_in_scan_per_round": [
+            1e6 / d - u for d, u in zip(rows["device_1"], rows["update_scan_us"], strict=True)],
         "device_1_over_host_loop": med["device_1"] / med["host_loop"],
         "step_gflop": flops / 1e9,
         "runs8_gflops_achieved": flops * best8 / 1e9,
         "runs8_share_of_batched_matmul_rate": flops * best8 / 1e9 / med["matmul_gflops"],
+        "runs8_goal_env_steps_per_second": GOAL_8_RUNS,
+        "runs8_goal_gflops_needed": flops * GOAL_8_RUNS / 1e9,
+        "runs8_goal_share_of_batched_matmul_rate": flops * GOAL_8_RUNS / 1e9 / med["matmul_gflops"],
+        "runs8_goal_share_of_blas_rate": flops * GOAL_8_RUNS / 1e9 / med["blas_gflops"],
         "device_1_us_per_step": 1e6 / med["device_1"],
         "host_loop_us_per_step": 1e6 / med["host_loop"],
     }
@@ -230,8 +277,14 @@ def main() -> None:
           f"{', '.join(format(x, '.0%') for x in shares)}); per step beyond the update alone "
           f"({med['update_us']:.0f} µs): host loop "
           f"{summary['host_loop_overhead_us_per_step_beyond_update']:.0f} µs, on device "
-          f"{summary['device_1_overhead_us_per_step_beyond_update']:.0f} µs; "
+          f"{summary['device_1_overhead_us_per_step_beyond_update']:.0f} µs, on device beyond the update "
+          f"in a scan ({med['update_scan_us']:.0f} µs) per round "
+          f"{', '.join(format(x, '.0f') for x in summary['device_1_overhead_us_per_step_beyond_update_in_scan_per_round'])} µs; "
           f"load average {out['machine']['load_average']}")
+    print(f"the 8-run goal of {GOAL_8_RUNS} env steps/s needs {summary['runs8_goal_gflops_needed']:.0f} "
+          f"GFLOP/s: {summary['runs8_goal_share_of_batched_matmul_rate']:.0%} of the batched-matmul rate "
+          f"and {summary['runs8_goal_share_of_blas_rate']:.0%} of numpy's on a 2048-cubed product "
+          f"({med['blas_gflops']:.0f} GFLOP/s)")
     print(f"wrote {args.out}")
 
 
