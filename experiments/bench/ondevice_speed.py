@@ -166,6 +166,7 @@ def blas_gflops(n: int = 2048, repeats: int = 3) -> float:
         t0 = time.perf_counter()
         a @ a
         best = min(best, time.perf_counter() - t0)
+    time.sleep(0.5)  # BLAS threads spin for a while after a product: let them park first
     return 2 * n**3 / best / 1e9
 
 
