@@ -24,7 +24,7 @@ from pathlib import Path
 
 # name -> the compiler_options of the compile
 KERNELS = {
-    "default (Eigen)": {},
+    "default": {},  # this jaxlib: YNNPACK for most dots, Eigen for the rest
     "xnnpack": {"xla_cpu_use_xnnpack": True},
     "onednn": {"xla_cpu_use_onednn": True},
     "ynn dot fusion": {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"},
@@ -97,7 +97,7 @@ def main() -> None:
            "median_gflops": med, "all": rates, "options": {k: KERNELS[k] for k in compiled}, "skipped": skipped}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
-    base = med["default (Eigen)"]
+    base = med["default"]
     print(f"\n{'kernel':<24}{'median GFLOP/s':>16}{'max':>8}{'vs default':>12}")
     print("-" * 60)
     for name, values in rates.items():
