@@ -56,16 +56,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "matmul_kernels.json")
     args = parser.parse_args()
     import jax
-    import jax.numpy as jnp
     import numpy as np
-    from ondevice_speed import blas_gflops
+    from ondevice_speed import blas_gflops, matmul_probe
 
-    x = jnp.ones((args.runs, 128, 256), jnp.float32)
-    w = jnp.full((args.runs, 256, 256), 1.0 / 256, jnp.float32)
-
-    def chain(x, w):
-        return jax.lax.scan(lambda c, _: (jnp.einsum("rbi,rij->rbj", c, w), None), x, None,
-                            length=args.length)[0]
+    chain, x, w, flop = matmul_probe(args.runs, args.length)
 
     compiled, skipped = {}, {}
     for name, options in KERNELS.items():
@@ -76,7 +70,6 @@ def main() -> None:
             continue
         fn(x, w).block_until_ready()
         compiled[name] = fn
-    flop = args.length * args.runs * 2 * 128 * 256 * 256
     rates: dict[str, list[float]] = {name: [] for name in compiled}
     rates["numpy, same shape"], rates["numpy 2048-cubed"] = [], []
     xs, ws = np.asarray(x), np.asarray(w)

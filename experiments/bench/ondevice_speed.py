@@ -138,21 +138,31 @@ def worker(sharded: bool) -> None:
         print(json.dumps({"sps": runs * steps / seconds, "compile_s": compile_s}), flush=True)
 
 
-def batched_matmul_gflops(runs: int = 8, n: int = 100) -> float:
+def matmul_probe(runs: int = 8, n: int = 100):
+    """The batched-matmul probe: ``(chain, x, w, flop)``, where ``chain(x, w)`` (not yet
+    jitted) is ``n`` products ``[runs, 128, 256] x [runs, 256, 256]`` in a ``lax.scan``,
+    and ``flop`` its floating-point operations."""
     import jax
     import jax.numpy as jnp
 
     x = jnp.ones((runs, 128, 256), jnp.float32)
     w = jnp.full((runs, 256, 256), 1.0 / 256, jnp.float32)
 
-    @jax.jit
     def chain(x, w):
         return jax.lax.scan(lambda c, _: (jnp.einsum("rbi,rij->rbj", c, w), None), x, None, length=n)[0]
 
+    return chain, x, w, n * runs * 2 * 128 * 256 * 256
+
+
+def batched_matmul_gflops(runs: int = 8, n: int = 100) -> float:
+    import jax
+
+    chain, x, w, flop = matmul_probe(runs, n)
+    chain = jax.jit(chain)
     chain(x, w).block_until_ready()
     t0 = time.perf_counter()
     chain(x, w).block_until_ready()
-    return n * runs * 2 * 128 * 256 * 256 / (time.perf_counter() - t0) / 1e9
+    return flop / (time.perf_counter() - t0) / 1e9
 
 
 def blas_gflops(n: int = 2048, repeats: int = 3) -> float:
