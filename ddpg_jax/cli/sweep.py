@@ -59,12 +59,15 @@ def _sweep(argv: list[str]) -> int:
 
     compile_cache.enable(args.compile_cache)
     from ddpg_jax.console import TrainingInterrupted
-    from ddpg_jax.sweep.worker import run_sweep
+    from ddpg_jax.sweep.worker import WorkersFailed, run_sweep
 
     try:
         result = run_sweep(spec, sweep_dir, url, study_name=args.study, workers=args.workers,
                            progress=False if args.no_progress else None, quiet=args.quiet,
-                           stale_seconds=args.stale_seconds)
+                           stale_seconds=args.stale_seconds, password_file=args.storage_password_file)
+    except WorkersFailed as e:
+        print(f"ddpg-jax sweep: error: {e}", file=sys.stderr)
+        return 1
     except TrainingInterrupted as e:
         print(f"ddpg-jax sweep: interrupted: {e}; the trials in progress run again from their "
               f"start; continue with the same command", file=sys.stderr)

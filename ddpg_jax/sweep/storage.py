@@ -50,6 +50,19 @@ def redact(url: str) -> str:
         return url.split("://", 1)[0] + "://…"
 
 
+def without_password(url: str) -> tuple[str, str | None]:
+    """``url`` with its password taken out, and the password (None where it has none).
+
+    ``URL.set(password=None)`` keeps the password in SQLAlchemy 2.1, so the URL is rebuilt
+    from its other parts."""
+    from sqlalchemy.engine import URL, make_url
+
+    u = make_url(url)
+    bare = URL.create(u.drivername, username=u.username, host=u.host, port=u.port,
+                      database=u.database, query=u.query)
+    return bare.render_as_string(hide_password=False), u.password
+
+
 def resolve_url(url: str | None, sweep_dir: str | Path, password_file: str | Path | None = None) -> str:
     """The full URL to connect with: ``url`` (default: SQLite in ``sweep_dir``) with the
     password from ``password_file`` or ``$DDPG_JAX_STORAGE_PASSWORD`` filled in.

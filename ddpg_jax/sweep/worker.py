@@ -283,13 +283,23 @@ def _one_line(e: Exception) -> str:
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
+class WorkersFailed(RuntimeError):
+    """Other worker processes of this machine ended with an error (their trials were
+    finished by this one or are left to the next)."""
+
+
 def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: str | None = None,
               workers: int = 1, progress: bool | None = None, quiet: bool = False,
-              stale_seconds: float | None = None) -> dict[str, Any]:
+              stale_seconds: float | None = None,
+              password_file: str | Path | None = None) -> dict[str, Any]:
     """Works on the sweep until every trial has finished (here or in other workers).
 
-    ``workers > 1`` starts that many more worker processes on the same storage (the
-    password, if any, goes to them in the environment, never on their command line).
+    ``workers > 1`` starts that many more worker processes on the same storage. The
+    password, if any, goes to them the way it came: as ``password_file`` where one is
+    given, in the environment otherwise; never on their command line.
+
+    Raises:
+      WorkersFailed: another worker process exited with an error.
 
     Returns:
       ``{"study", "storage", "complete", "failed", "best"}``.
@@ -308,7 +318,7 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
     shown = None if url == default_url(sweep_dir) else redact(url)  # None: study.db here
     write_atomic(sweep_dir / "sweep.json", json.dumps(
         {"study": name, "storage": shown, "sweep_file": spec.path}, indent=2) + "\n")
-    children = _spawn(workers - 1, spec, sweep_dir, url, name, stale_seconds)
+    children = _spawn(workers - 1, spec, sweep_dir, url, name, stale_seconds, password_file)
     kwargs = {} if stale_seconds is None else {"stale_seconds": stale_seconds}
     try:
         with Claims(storage, name, **kwargs) as claims:
@@ -316,8 +326,8 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
     finally:
         codes = [c.wait() for c in children]
     if any(codes):
-        raise RuntimeError(f"{sum(bool(c) for c in codes)} of the {len(children)} other workers "
-                           f"failed (exit status {codes})")
+        raise WorkersFailed(f"{sum(bool(c) for c in codes)} of the {len(children)} other workers "
+                            f"failed (exit status {codes}; their errors are above)")
     trials = study.get_trials(deepcopy=False)
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     best = None
@@ -329,22 +339,21 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
 
 
 def _spawn(n: int, spec: SweepSpec, sweep_dir: Path, url: str, name: str,
-           stale_seconds: float | None) -> list[subprocess.Popen]:
-    """``n`` more worker processes on the same study; the URL's password goes to them
-    through ``DDPG_JAX_STORAGE_PASSWORD``, never on their command line."""
+           stale_seconds: float | None, password_file: str | Path | None) -> list[subprocess.Popen]:
+    """``n`` more worker processes on the same study; the password goes to them in
+    ``password_file`` or ``DDPG_JAX_STORAGE_PASSWORD``, never on their command line."""
     if n <= 0:
         return []
-    from sqlalchemy.engine import make_url
+    from ddpg_jax.sweep.storage import PASSWORD_ENV, without_password
 
-    from ddpg_jax.sweep.storage import PASSWORD_ENV
-
-    parsed = make_url(url)
+    url, password = without_password(url)
     env = dict(os.environ)
-    if parsed.password:
-        env[PASSWORD_ENV] = parsed.password
-        url = parsed.set(password=None).render_as_string(hide_password=False)
     argv = [sys.executable, "-m", "ddpg_jax.cli", "sweep", spec.path, "--dir", str(sweep_dir),
             "--storage", url, "--study", name, "--workers", "1", "--no-progress"]
+    if password and password_file is not None:
+        argv += ["--storage-password-file", str(Path(password_file).resolve())]
+    elif password:
+        env[PASSWORD_ENV] = password
     if stale_seconds is not None:
         argv += ["--stale-seconds", repr(stale_seconds)]
     return [subprocess.Popen(argv, env=env) for _ in range(n)]

@@ -1,0 +1,108 @@
+"""A sweep keeps its storage's password: never on a worker's command line, never in a
+file, report or line it writes (PostgreSQL where a server is given)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("optuna")
+
+from ddpg_jax.sweep.storage import PASSWORD_ENV, open_storage, resolve_url  # noqa: E402
+
+PG_URL_ENV = "DDPG_JAX_TEST_POSTGRES_URL"
+
+
+def _postgres() -> tuple[str, str]:
+    """The test server's URL (without its password) and its password, or a skip."""
+    base = os.environ.get(PG_URL_ENV)
+    if not base or not os.environ.get(PASSWORD_ENV):
+        if os.environ.get("DDPG_JAX_REQUIRE_POSTGRES"):
+            pytest.fail(f"DDPG_JAX_REQUIRE_POSTGRES is set but {PG_URL_ENV} or {PASSWORD_ENV} is not")
+        pytest.skip(f"no PostgreSQL server given: set {PG_URL_ENV}=postgresql://USER@HOST/DB "
+                    f"and {PASSWORD_ENV}")
+    pytest.importorskip("psycopg2")
+    return base, os.environ[PASSWORD_ENV]
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every living process below ``pid``, from /proc."""
+    parents: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        parents.setdefault(ppid, []).append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        for child in parents.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _cmdline(pid: int) -> bytes | None:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return None
+
+
+HOST_SWEEP = 'total_steps = 200\nloop = "host"\nbatch_trials = 1\n'
+HOST_BASE = "eval_every = 0\neval_episodes = 1\nlearning_starts = 64\nbatch_size = 32\nhidden_sizes = [32, 32]\n"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("source", ["environment", "file"])
+def test_workers_2_on_postgresql_keeps_the_password_off_every_command_line(tmp_path, source):
+    base, password = _postgres()
+    study = f"secret-{uuid.uuid4().hex[:8]}"
+    path = tmp_path / "w.toml"
+    path.write_text(f"[sweep]\n{HOST_SWEEP}\n[base]\n{HOST_BASE}\n[space]\n"
+                    "actor_lr = [1e-4, 2e-4, 3e-4, 4e-4, 5e-4, 6e-4]\n")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    extra: list[str] = []
+    if source == "file":
+        (tmp_path / "pw").write_text(password + "\n")
+        extra = ["--storage-password-file", str(tmp_path / "pw")]
+        env.pop(PASSWORD_ENV)
+    log = tmp_path / "stderr.txt"
+    with log.open("w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "ddpg_jax.cli", "sweep", str(path), "--dir", str(tmp_path / "out"),
+             "--storage", base, "--study", study, "--workers", "2", "--no-progress", *extra],
+            stdout=subprocess.DEVNULL, stderr=stderr, env=env)
+        cmdlines: dict[int, bytes] = {}
+        deadline = time.monotonic() + 600
+        while proc.poll() is None:
+            assert time.monotonic() < deadline
+            for pid in _descendants(proc.pid):
+                line = _cmdline(pid)
+                if line:
+                    cmdlines[pid] = line
+            time.sleep(0.02)
+    err = log.read_text()
+    workers = [c for c in cmdlines.values() if b"sweep" in c]
+    assert workers, cmdlines  # the second worker was seen
+    for line in cmdlines.values():
+        assert password.encode() not in line, line.replace(b"\0", b" ")
+    assert proc.returncode == 0, err
+    assert password not in err
+    # Both processes trained trials (the claims table names each trial's worker).
+    import sqlalchemy as sa
+
+    engine = open_storage(resolve_url(base, tmp_path)).engine
+    with engine.connect() as conn:
+        pids = conn.execute(sa.text("SELECT DISTINCT pid FROM ddpg_jax_claims WHERE study = :s AND "
+                                    "trial >= 0 AND done"), {"s": study}).scalars().all()
+    assert len(pids) == 2, (pids, err)
