@@ -106,3 +106,45 @@ def test_workers_2_on_postgresql_keeps_the_password_off_every_command_line(tmp_p
         pids = conn.execute(sa.text("SELECT DISTINCT pid FROM ddpg_jax_claims WHERE study = :s AND "
                                     "trial >= 0 AND done"), {"s": study}).scalars().all()
     assert len(pids) == 2, (pids, err)
+
+
+# -- secrets in the URL's query string -------------------------------------------------------
+
+@pytest.mark.parametrize("query", ["password=qs-secret", "sslpassword=qs-secret", "PASSWORD=qs-secret",
+                                   "sslmode=require&password=qs-secret&password=qs-secret2",
+                                   "access_token=qs-secret"])
+def test_a_secret_in_the_query_string_is_refused_like_one_before_the_host(tmp_path, query):
+    from ddpg_jax.sweep.storage import StorageError
+
+    with pytest.raises(StorageError) as e:
+        resolve_url(f"postgresql://me@db.example/sweeps?{query}", tmp_path)
+    assert "qs-secret" not in str(e.value) and PASSWORD_ENV in str(e.value) and "secret" in str(e.value)
+
+
+@pytest.mark.parametrize(("url", "shown"), [
+    ("postgresql://me:hunter2@db/s", "postgresql://me:***@db/s"),
+    ("postgresql://me@db/s?password=hunter2&sslmode=require", "postgresql://me@db/s?password=***&sslmode=require"),
+    ("postgresql://me@db/s?sslpassword=hunter2&passfile=/home/me/.pgpass",
+     "postgresql://me@db/s?passfile=%2Fhome%2Fme%2F.pgpass&sslpassword=***"),
+    ("postgresql://me:hunter2@db/s?password=hunter2&password=hunter3", "postgresql://me:***@db/s?password=***"),
+    ("me:hunter2@db", "?://…"),  # not a URL: nothing of it
+    ("postgresql://me:hunter2@db:notaport/s", "postgresql://…"),
+])
+def test_redact_masks_every_secret_of_a_url(url, shown):
+    from ddpg_jax.sweep.storage import redact, redact_text
+
+    assert redact(url) == shown
+    secrets = [w for w in ("hunter2", "hunter3") if w in url and "…" not in shown]  # a URL's own parts
+    assert "hunter" not in redact_text(f"cannot connect to {url}: {' or '.join(secrets)} refused", url)
+
+
+def test_the_cli_refuses_a_query_string_password_in_one_line_and_writes_nothing(tmp_path, capsys):
+    from ddpg_jax.cli import main
+
+    path = tmp_path / "s.toml"
+    path.write_text(f"[sweep]\n{HOST_SWEEP}\n[base]\n{HOST_BASE}\n[space]\nactor_lr = [1e-4]\n")
+    code = main(["sweep", str(path), "--storage", "postgresql://nobody@127.0.0.1:9/x?password=qs-secret",
+                 "--dir", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "?password=" in err, err
+    assert "qs-secret" not in err and not (tmp_path / "out").exists()

@@ -24,7 +24,7 @@ import numpy as np
 from ddpg_jax.atomic import atomic_open, write_atomic
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import first_step_at_or_above, iqm, iqm_curve_band
-from ddpg_jax.sweep.storage import default_url, open_storage
+from ddpg_jax.sweep.storage import default_url, open_storage, redact
 from ddpg_jax.sweep.worker import trial_dir
 
 BEST_CURVES = 3
@@ -116,7 +116,7 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: s
 
     lines = [f"# Sweep `{study.study_name}`", "",
              f"Sweep file `{info.get('sweep_file')}`; storage "
-             + (f"`{info['storage']}`. " if info.get("storage") else "SQLite, `study.db` in the sweep directory. ")
+             + (f"`{redact(info['storage'])}`. " if info.get("storage") else "SQLite, `study.db` in the sweep directory. ")
              + f"{spec.get('sampler', '?')} search, {_n(len(trials), 'trial')} x {_n(len(spec.get('seeds', [])), 'seed')} "
              f"({spec.get('seeds')}), {spec.get('total_steps')} env steps per run; metric "
              f"`{metric}` ({'higher' if maximize else 'lower'} is better): "

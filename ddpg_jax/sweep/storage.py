@@ -40,14 +40,53 @@ def default_url(sweep_dir: str | Path) -> str:
     return f"sqlite:///{Path(sweep_dir).resolve() / DEFAULT_DB}"
 
 
-def redact(url: str) -> str:
-    """``url`` with any password replaced by ``***``."""
+# A query parameter whose name holds one of these carries a secret (libpq's password and
+# sslpassword, MySQL's passwd, a token): refused in --storage, masked wherever shown.
+# Paths to secrets (passfile, sslkey) are not secrets and are shown.
+SECRET_WORDS = ("password", "passwd", "pwd", "secret", "token")
+MASK = "***"
+
+
+def _secret_key(key: str) -> bool:
+    return any(word in key.lower() for word in SECRET_WORDS)
+
+
+def _secrets(url: str) -> list[str]:
+    """The secret values in ``url``: its password and its secret query parameters."""
     from sqlalchemy.engine import make_url
 
     try:
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:  # not a URL at all: show only its scheme
-        return url.split("://", 1)[0] + "://…"
+        u = make_url(url)
+    except Exception:
+        return []
+    values = [u.password] if u.password else []
+    for key, value in u.query.items():
+        if _secret_key(key):
+            values += [value] if isinstance(value, str) else list(value)
+    return [v for v in values if v]
+
+
+def redact(url: str) -> str:
+    """``url`` as it may be shown: its password and every secret query parameter's value
+    replaced by ``***``. The one function that every printed or stored URL goes through."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        u = make_url(url)
+    except Exception:  # not a URL at all: show only a scheme that looks like one
+        scheme = url.split("://", 1)[0] if "://" in url else ""
+        return (scheme if scheme.replace("+", "").isalnum() and len(scheme) < 40 else "?") + "://…"
+    query = {k: (MASK if _secret_key(k) else v) for k, v in u.query.items()}
+    text = u.set(query=query).render_as_string(hide_password=True)
+    return text.replace("%2A%2A%2A", MASK)
+
+
+def redact_text(text: str, url: str) -> str:
+    """``text`` (a driver's message, say) with ``url`` and each of its secrets masked."""
+    text = text.replace(url, redact(url))
+    for secret in sorted(_secrets(url), key=len, reverse=True):
+        text = text.replace(secret, MASK)
+    return text
 
 
 def without_password(url: str) -> tuple[str, str | None]:
@@ -79,9 +118,11 @@ def resolve_url(url: str | None, sweep_dir: str | Path, password_file: str | Pat
     except Exception:
         raise StorageError(f"--storage {redact(url)!r} is not a storage URL; allowed: e.g. "
                            "sqlite:///sweep.db or postgresql://USER@HOST/DB") from None
-    if parsed.password is not None:
+    secret = [f"?{k}=" for k in parsed.query if _secret_key(k)]
+    if parsed.password is not None or secret:
+        what = "a password" if parsed.password is not None else f"a secret ({secret[0]}…)"
         raise StorageError(
-            f"--storage {redact(url)!r} has a password in it, which would show in the process "
+            f"--storage {redact(url)!r} has {what} in it, which would show in the process "
             f"list and logs; allowed: a URL without it, the password in ${PASSWORD_ENV} or in "
             "--storage-password-file")
     password = None
@@ -144,7 +185,7 @@ def open_storage(url: str, attempts: int = 5):
             if not _a_race(last):
                 raise StorageError(f"cannot reach the sweep storage at {_where(url)}: {last}") from None
         except sqlalchemy.exc.ArgumentError as e:
-            raise StorageError(f"--storage {redact(url)!r} is not usable: {e}") from None
+            raise StorageError(f"--storage {redact(url)!r} is not usable: {_reason(e, url)}") from None
         except ImportError:
             raise StorageError(f"--storage {redact(url)!r} needs a database driver that is not "
                                'installed; allowed: pip install "ddpg_jax[postgres]" (psycopg2) '
@@ -154,13 +195,9 @@ def open_storage(url: str, attempts: int = 5):
 
 
 def _reason(e, url: str) -> str:
-    """The driver's first line, with the URL's password (if it echoes it) masked."""
-    from sqlalchemy.engine import make_url
-
+    """The driver's first line, with the URL's secrets (if it echoes them) masked."""
     text = str(getattr(e, "orig", None) or e).strip()
-    reason = text.splitlines()[0] if text else type(e).__name__
-    password = make_url(url).password
-    return reason.replace(password, "***") if password else reason
+    return redact_text(text.splitlines()[0] if text else type(e).__name__, url)
 
 
 def _a_race(reason: str) -> bool:
