@@ -29,7 +29,8 @@ def _sweep(argv: list[str]) -> int:
     parser.add_argument("--storage", default=None, metavar="URL",
                         help="Optuna storage URL without its password, e.g. postgresql://USER@HOST/DB "
                              "(default: sqlite:///DIR/study.db); the password comes from "
-                             "$DDPG_JAX_STORAGE_PASSWORD or --storage-password-file")
+                             "$DDPG_JAX_STORAGE_PASSWORD or --storage-password-file; a lost "
+                             "connection is retried for $DDPG_JAX_STORAGE_RETRY_SECONDS (default: 300)")
     parser.add_argument("--storage-password-file", type=Path, default=None, metavar="FILE",
                         help="a file holding the storage's password (one line)")
     parser.add_argument("--study", default=None, metavar="NAME", help="the study's name (default: the sweep's name)")
@@ -59,7 +60,8 @@ def _sweep(argv: list[str]) -> int:
 
     compile_cache.enable(args.compile_cache)
     from ddpg_jax.console import TrainingInterrupted
-    from ddpg_jax.sweep.worker import WorkersFailed, run_sweep
+    from ddpg_jax.sweep.children import WorkersFailed
+    from ddpg_jax.sweep.worker import run_sweep
 
     try:
         result = run_sweep(spec, sweep_dir, url, study_name=args.study, workers=args.workers,

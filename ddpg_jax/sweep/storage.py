@@ -151,7 +151,8 @@ def _postgres_driver() -> str:
     return "postgresql"
 
 
-def _where(url: str) -> str:
+def where(url: str) -> str:
+    """The storage as a person knows it: the SQLite file, or the server's host and port."""
     from sqlalchemy.engine import make_url
 
     u = make_url(url)
@@ -183,7 +184,7 @@ def open_storage(url: str, attempts: int = 5):
         except sqlalchemy.exc.DBAPIError as e:
             last = _reason(e, url)
             if not _a_race(last):
-                raise StorageError(f"cannot reach the sweep storage at {_where(url)}: {last}") from None
+                raise StorageError(f"cannot reach the sweep storage at {where(url)}: {last}") from None
         except sqlalchemy.exc.ArgumentError as e:
             raise StorageError(f"--storage {redact(url)!r} is not usable: {_reason(e, url)}") from None
         except ImportError:
@@ -191,7 +192,7 @@ def open_storage(url: str, attempts: int = 5):
                                'installed; allowed: pip install "ddpg_jax[postgres]" (psycopg2) '
                                "for PostgreSQL") from None
         time.sleep(0.2 * (attempt + 1))
-    raise StorageError(f"cannot set up the sweep storage at {_where(url)}: {last}")
+    raise StorageError(f"cannot set up the sweep storage at {where(url)}: {last}")
 
 
 def _reason(e, url: str) -> str:
@@ -236,12 +237,14 @@ _CLAIMS: Any = _Lazy()
 
 
 class Claims:
-    """This worker's claims on the trials of one study."""
+    """This worker's claims on the trials of one study. ``retry(fn)`` runs each of its
+    database calls (``retry.Retry``: riding out a lost connection); default: once."""
 
-    def __init__(self, storage, study: str, stale_seconds: float = STALE_SECONDS):
+    def __init__(self, storage, study: str, stale_seconds: float = STALE_SECONDS, retry=None):
         self.engine = storage.engine
         self.study = study
         self.stale_seconds = stale_seconds
+        self.retry = retry or (lambda fn: fn())
         self.worker = uuid.uuid4().hex
         self.host = socket.gethostname()
         self.pid = os.getpid()
@@ -253,16 +256,22 @@ class Claims:
         return {"study": self.study, "trial": trial, "worker": self.worker, "host": self.host,
                 "pid": self.pid, "heartbeat": time.time(), "attempt": attempt, "done": False}
 
+    def _execute(self, statement, first: bool = False):
+        """``statement`` in a transaction of its own: its first row, or its row count."""
+        def run():
+            with self.engine.begin() as conn:
+                result = conn.execute(statement)
+                return result.first() if first else result.rowcount
+
+        return self.retry(run)
+
     def claim_new(self, trial: int) -> bool:
         """Claims an unclaimed trial: True for exactly one worker."""
         import sqlalchemy as sa
 
         try:
-            with self.engine.begin() as conn:
-                conn.execute(sa.insert(_CLAIMS.table).values(**self._row(trial, 0)))
+            self._execute(sa.insert(_CLAIMS.table).values(**self._row(trial, 0)))
         except sa.exc.IntegrityError:
-            return False
-        except sa.exc.OperationalError:  # e.g. SQLite busy past its timeout: try it later
             return False
         self.mine[trial] = 0
         return True
@@ -272,18 +281,13 @@ class Claims:
         import sqlalchemy as sa
 
         t = _CLAIMS.table
-        with self.engine.begin() as conn:
-            row = conn.execute(sa.select(t).where(t.c.study == self.study, t.c.trial == trial)).first()
+        row = self._execute(sa.select(t).where(t.c.study == self.study, t.c.trial == trial), first=True)
         if row is None or row.done or not self._gone(row):
             return False
         new = self._row(trial, row.attempt + 1)
-        try:
-            with self.engine.begin() as conn:
-                changed = conn.execute(sa.update(t).where(
-                    t.c.study == self.study, t.c.trial == trial, t.c.attempt == row.attempt,
-                    t.c.done.is_(False)).values(**new)).rowcount
-        except sa.exc.OperationalError:
-            return False
+        changed = self._execute(sa.update(t).where(
+            t.c.study == self.study, t.c.trial == trial, t.c.attempt == row.attempt,
+            t.c.done.is_(False)).values(**new))
         if changed == 1:
             self.mine[trial] = new["attempt"]
             return True
@@ -298,9 +302,8 @@ class Claims:
         import sqlalchemy as sa
 
         t = _CLAIMS.table
-        with self.engine.begin() as conn:
-            conn.execute(sa.update(t).where(t.c.study == self.study, t.c.trial == trial,
-                                            t.c.worker == self.worker).values(done=True))
+        self._execute(sa.update(t).where(t.c.study == self.study, t.c.trial == trial,
+                                         t.c.worker == self.worker).values(done=True))
         self.mine.pop(trial, None)
 
     def beat(self) -> None:

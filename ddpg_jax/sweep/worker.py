@@ -33,8 +33,10 @@ from ddpg_jax.config import Config
 from ddpg_jax.console import TrainingInterrupted
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import bootstrap_ci
+from ddpg_jax.sweep.children import WorkersFailed, spawn_workers
+from ddpg_jax.sweep.retry import Retry, StorageUnavailable, retrying
 from ddpg_jax.sweep.spec import SweepSpec
-from ddpg_jax.sweep.storage import Claims, open_storage, redact
+from ddpg_jax.sweep.storage import Claims, default_url, open_storage, redact
 from ddpg_jax.sweep.study import open_study, suggest
 
 TRIALS_DIR = "trials"
@@ -121,7 +123,7 @@ class Worker:
     def train_group(self, group) -> None:
         try:
             self.train_batch(group)
-        except TrainingInterrupted:
+        except (TrainingInterrupted, StorageUnavailable):  # the sweep's fault, not the trials'
             raise
         except Exception as e:  # noqa: BLE001 - recorded on the trials, the sweep goes on
             if len(group) == 1:
@@ -131,7 +133,7 @@ class Worker:
             for item in group:
                 try:
                     self.train_batch([item])
-                except TrainingInterrupted:
+                except (TrainingInterrupted, StorageUnavailable):
                     raise
                 except Exception as e1:  # noqa: BLE001
                     self.fail(item[0], e1)
@@ -283,11 +285,6 @@ def _one_line(e: Exception) -> str:
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
-class WorkersFailed(RuntimeError):
-    """Other worker processes of this machine ended with an error (their trials were
-    finished by this one or are left to the next)."""
-
-
 def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: str | None = None,
               workers: int = 1, progress: bool | None = None, quiet: bool = False,
               stale_seconds: float | None = None,
@@ -300,6 +297,7 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
 
     Raises:
       WorkersFailed: another worker process exited with an error.
+      StorageUnavailable: the storage was lost for longer than ``retry.retry_seconds()``.
 
     Returns:
       ``{"study", "storage", "complete", "failed", "best"}``.
@@ -308,20 +306,20 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
 
     sweep_dir = Path(sweep_dir)
     name = study_name or spec.name
+    retry = Retry(url, log=None if quiet else lambda text: print(f"sweep {name}: {text}", file=sys.stderr,
+                                                                  flush=True))
     remote = not url.startswith("sqlite")
     storage = open_storage(url) if remote else None  # unreachable: nothing is written
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    storage = storage or open_storage(url)
+    storage = retrying(storage or open_storage(url), retry)
     study = open_study(spec, storage, name)
-    from ddpg_jax.sweep.storage import default_url
-
     shown = None if url == default_url(sweep_dir) else redact(url)  # None: study.db here
     write_atomic(sweep_dir / "sweep.json", json.dumps(
         {"study": name, "storage": shown, "sweep_file": spec.path}, indent=2) + "\n")
-    children = _spawn(workers - 1, spec, sweep_dir, url, name, stale_seconds, password_file)
+    children = spawn_workers(workers - 1, spec, sweep_dir, url, name, stale_seconds, password_file)
     kwargs = {} if stale_seconds is None else {"stale_seconds": stale_seconds}
     try:
-        with Claims(storage, name, **kwargs) as claims:
+        with Claims(storage, name, retry=retry, **kwargs) as claims:
             Worker(spec, sweep_dir, study, claims, progress=progress, quiet=quiet).run()
     finally:
         codes = [c.wait() for c in children]
@@ -336,24 +334,3 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
         best = {"number": b.number, "value": b.value, "params": b.params}
     return {"study": name, "storage": redact(url), "complete": len(complete),
             "failed": sum(t.state == TrialState.FAIL for t in trials), "best": best}
-
-
-def _spawn(n: int, spec: SweepSpec, sweep_dir: Path, url: str, name: str,
-           stale_seconds: float | None, password_file: str | Path | None) -> list[subprocess.Popen]:
-    """``n`` more worker processes on the same study; the password goes to them in
-    ``password_file`` or ``DDPG_JAX_STORAGE_PASSWORD``, never on their command line."""
-    if n <= 0:
-        return []
-    from ddpg_jax.sweep.storage import PASSWORD_ENV, without_password
-
-    url, password = without_password(url)
-    env = dict(os.environ)
-    argv = [sys.executable, "-m", "ddpg_jax.cli", "sweep", spec.path, "--dir", str(sweep_dir),
-            "--storage", url, "--study", name, "--workers", "1", "--no-progress"]
-    if password and password_file is not None:
-        argv += ["--storage-password-file", str(Path(password_file).resolve())]
-    elif password:
-        env[PASSWORD_ENV] = password
-    if stale_seconds is not None:
-        argv += ["--stale-seconds", repr(stale_seconds)]
-    return [subprocess.Popen(argv, env=env) for _ in range(n)]

@@ -1,0 +1,40 @@
+"""The other worker processes a sweep starts on this machine (``--workers N``).
+
+A child gets the storage's password the way the parent did: the same password file where
+one was given, ``DDPG_JAX_STORAGE_PASSWORD`` in its environment otherwise; never on its
+command line, which every user of the machine can read in ``/proc``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from ddpg_jax.sweep.spec import SweepSpec
+from ddpg_jax.sweep.storage import PASSWORD_ENV, without_password
+
+
+class WorkersFailed(RuntimeError):
+    """Other worker processes of this machine ended with an error (their trials were
+    finished by this one or are left to the next)."""
+
+
+def spawn_workers(n: int, spec: SweepSpec, sweep_dir: Path, url: str, name: str,
+                  stale_seconds: float | None, password_file: str | Path | None) -> list[subprocess.Popen]:
+    """``n`` more worker processes on the same study; the password goes to them in
+    ``password_file`` or ``DDPG_JAX_STORAGE_PASSWORD``, never on their command line."""
+    if n <= 0:
+        return []
+    url, password = without_password(url)
+    env = dict(os.environ)
+    argv = [sys.executable, "-m", "ddpg_jax.cli", "sweep", spec.path, "--dir", str(sweep_dir),
+            "--storage", url, "--study", name, "--workers", "1", "--no-progress"]
+    if password and password_file is not None:
+        argv += ["--storage-password-file", str(Path(password_file).resolve())]
+    elif password:
+        env[PASSWORD_ENV] = password
+    if stale_seconds is not None:
+        argv += ["--stale-seconds", repr(stale_seconds)]
+    return [subprocess.Popen(argv, env=env) for _ in range(n)]

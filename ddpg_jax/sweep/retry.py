@@ -1,0 +1,124 @@
+"""Riding out a short loss of the sweep's storage (a database restart, a network blip).
+
+Every storage call a worker makes goes through a ``Retry``: an error of the connection
+(SQLAlchemy's ``OperationalError`` and ``InterfaceError``, also when Optuna wraps them in
+its ``StorageInternalError``) is retried with a growing pause, for at most
+``retry_seconds`` (``$DDPG_JAX_STORAGE_RETRY_SECONDS``, default 300) from the first
+failure; then the worker stops with ``StorageUnavailable``, one line that names the storage
+and what to do. Nothing is lost: a trial whose result could not be stored stays claimed
+and unfinished, and the next worker trains it again.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+from ddpg_jax.sweep.storage import StorageError, redact, redact_text, where
+
+RETRY_ENV = "DDPG_JAX_STORAGE_RETRY_SECONDS"
+RETRY_SECONDS = 300.0
+FIRST_PAUSE, LONGEST_PAUSE = 0.5, 10.0
+
+
+class StorageUnavailable(StorageError):
+    """The storage stayed unreachable for the whole retry window."""
+
+    exit_code = 1  # not a usage error: the same command works once the server is back
+
+
+def retry_seconds() -> float:
+    """The retry window: ``$DDPG_JAX_STORAGE_RETRY_SECONDS`` or 300.
+
+    Raises:
+      ValueError: the variable is set to something other than a non-negative number.
+    """
+    text = os.environ.get(RETRY_ENV, "").strip()
+    if not text:
+        return RETRY_SECONDS
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = -1.0
+    if not 0 <= seconds < float("inf"):
+        raise ValueError(f"${RETRY_ENV}={text[:40]!r} is invalid; allowed: a non-negative number of seconds")
+    return seconds
+
+
+def transient(e: BaseException | None) -> bool:
+    """Whether ``e`` (or what it was raised from) is a lost or refused connection."""
+    import sqlalchemy
+
+    while e is not None:
+        if isinstance(e, (sqlalchemy.exc.OperationalError, sqlalchemy.exc.InterfaceError)):
+            return True
+        if isinstance(e, sqlalchemy.exc.DBAPIError) and e.connection_invalidated:
+            return True
+        e = e.__cause__
+    return False
+
+
+class Retry:
+    """Calls a storage function, retrying it while the storage is unreachable."""
+
+    def __init__(self, url: str, seconds: float | None = None, log: Callable[[str], None] | None = None):
+        self.url = url
+        self.seconds = retry_seconds() if seconds is None else seconds
+        self.log = log or (lambda text: None)
+
+    def __call__(self, fn: Callable[..., Any], *args, **kwargs) -> Any:
+        start, pause = None, FIRST_PAUSE
+        while True:
+            try:
+                return fn(*args, **kwargs)
+            except Exception as e:
+                if not transient(e):
+                    raise
+                now = time.monotonic()
+                if start is None:
+                    start = now
+                    self.log(f"lost the sweep storage at {where(self.url)} ({self._reason(e)}); "
+                             f"retrying for up to {self.seconds:g} s")
+                left = self.seconds - (now - start)
+                if left <= 0:
+                    raise StorageUnavailable(
+                        f"the sweep storage {redact(self.url)} ({where(self.url)}) stayed unreachable "
+                        f"for {self.seconds:g} s ({self._reason(e)}); the trials in progress are "
+                        f"kept unfinished; allowed: check the server, then rerun the same command "
+                        f"(${RETRY_ENV} sets how long to wait)") from None
+                time.sleep(min(pause, left))
+                pause = min(2 * pause, LONGEST_PAUSE)
+
+    def _reason(self, e: BaseException) -> str:
+        while e.__cause__ is not None and not hasattr(e, "orig"):
+            e = e.__cause__  # Optuna's StorageInternalError: the driver's error beneath it
+        text = str(getattr(e, "orig", None) or e).strip()
+        line = text.splitlines()[0] if text else type(e).__name__
+        return redact_text(line, self.url)[:200]
+
+    def wrap(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(fn)
+        def retried(*args, **kwargs):
+            return self(fn, *args, **kwargs)
+
+        return retried
+
+
+def retrying(storage, retry: Retry):
+    """``storage`` (Optuna's RDBStorage) with each of its methods that opens a session of
+    its own retried. Optuna's cache in front of an RDBStorage calls some of its private
+    methods too, so those are wrapped as well; a method that is handed a session is not (a
+    retry on a broken session cannot succeed). The instance keeps its class, so Optuna
+    still puts that cache in front of it."""
+    import inspect
+
+    for name in dir(storage):
+        method = getattr(storage, name, None)
+        if name.startswith("__") or not inspect.ismethod(method):
+            continue
+        if "session" not in inspect.signature(method).parameters:
+            setattr(storage, name, retry.wrap(method))
+    return storage
