@@ -131,6 +131,7 @@ class Config:
     """TD3's delayed policy updates: the actor and both targets update on every d-th critic update (1: every update)."""
 
     def __post_init__(self) -> None:
+        _check_sizes(self)
         _check_types(self)
         # -- checkpoints and resuming --
         _non_negative(self, "checkpoint_every")
@@ -248,13 +249,16 @@ class Config:
 def _read(path: Path, language: str, parse: Callable[[bytes], Any]) -> Any:
     """``parse`` of the file's bytes, with one-line errors naming the file."""
     try:
-        raw = path.read_bytes()
+        raw = read_capped(path, "config file")
     except FileNotFoundError:
         raise ValueError(f"config file {str(path)!r} does not exist") from None
     except OSError as e:
         raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
     try:
         return parse(raw)
+    except RecursionError:
+        raise ValueError(f"config file {str(path)!r} nests its values too deeply; allowed: a table "
+                         "of field = value") from None
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
         # ValueError: e.g. an integer literal over Python's digit limit.
         raise ValueError(f"config file {str(path)!r} is not valid {language}: {_short(str(e))}") from None
@@ -293,7 +297,7 @@ def _show(value: Any) -> str:
         return f"<{'negative ' if value < 0 else ''}integer of {value.bit_length()} bits>"
     try:
         return _short(repr(value))
-    except ValueError:  # a nested huge integer
+    except (ValueError, RecursionError):  # a nested huge integer, a deeply nested list
         return f"<{type(value).__name__}>"
 
 
@@ -377,3 +381,41 @@ def _finite(cfg: Config, *names: str) -> None:
     for name in names:
         if not math.isfinite(getattr(cfg, name)):
             _fail(cfg, name, "a finite number")
+
+
+# -- caps on what a config may hold: past them a run would fail late and slowly (a
+# network of 100 000 layers takes long to compile), or print a line as long as the value
+MAX_FILE_BYTES = 1 << 20
+MAX_STRING = 256
+MAX_LAYERS = 64
+MAX_WIDTH = 1 << 16
+
+
+def read_capped(path: Path, what: str) -> bytes:
+    """The bytes of the file ``path`` (``what``: "config file", say), at most MAX_FILE_BYTES.
+
+    Raises:
+      OSError: it cannot be read. ValueError: it is larger.
+    """
+    with Path(path).open("rb") as f:
+        raw = f.read(MAX_FILE_BYTES + 1)
+    if len(raw) > MAX_FILE_BYTES:
+        raise ValueError(f"{what} {str(path)[:200]!r} is larger than {MAX_FILE_BYTES} bytes; "
+                         f"allowed: at most {MAX_FILE_BYTES} bytes")
+    return raw
+
+
+def _check_sizes(cfg: Config) -> None:
+    """Strings of at most MAX_STRING characters; at most MAX_LAYERS hidden layers of at
+    most MAX_WIDTH units. Checked first, so that no message repeats a huge value."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, str) and len(value) > MAX_STRING:
+            raise ValueError(f"{f.name}=<a string of {len(value)} characters> is invalid; "
+                             f"allowed: at most {MAX_STRING} characters")
+    layers = cfg.hidden_sizes
+    if isinstance(layers, (list, tuple)) and len(layers) > MAX_LAYERS:
+        raise ValueError(f"hidden_sizes=<a list of {len(layers)} layers> is invalid; allowed: "
+                         f"at most {MAX_LAYERS} layers of at most {MAX_WIDTH} units")
+    if isinstance(layers, (list, tuple)) and any(isinstance(h, int) and h > MAX_WIDTH for h in layers):
+        _fail(cfg, "hidden_sizes", f"at most {MAX_LAYERS} layers of at most {MAX_WIDTH} units")

@@ -168,6 +168,8 @@ def test_unreadable_config_files(tmp_path):
     ({"hidden_sizes": []}, "hidden_sizes"),
     ({"hidden_sizes": [8, True]}, "hidden_sizes"),
     ({"hidden_sizes": "8"}, "hidden_sizes"),
+    ({"hidden_sizes": [2**31 - 1]}, "hidden_sizes"),
+    ({"hidden_sizes": [8] * 1000}, "hidden_sizes"),
     ({"noise": "pink"}, "noise"),
     ({"env_id": "os:system"}, "env_id"),
     ({"eval_episodes": 10**6}, "eval_episodes"),
@@ -187,7 +189,7 @@ def test_known_bad_values(changes, field):
 
 @pytest.mark.parametrize("changes, field", [
     ({"buffer_size": 2**31 - 1, "batch_size": 8}, "buffer_size"),
-    ({"hidden_sizes": [2**31 - 1]}, "hidden_sizes"),
+    ({"hidden_sizes": [2**16, 2**16]}, "hidden_sizes"),  # at the width cap, too large for memory
     ({"env_id": "CartPole-v1"}, "env_id"),
     ({"env_id": "NoSuchEnv-v0"}, "env_id"),
     ({"env_id": "Pendulum-v1 "}, "env_id"),

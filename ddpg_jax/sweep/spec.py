@@ -25,7 +25,9 @@ batch_size = { choice = [64, 128, 256] }
 ```
 
 Every error names the file, the key and what is allowed (``SweepFileError``, a
-``ValueError``).
+``ValueError``), in one line that shows a long value only in part. What a file may hold is
+capped (its size, a list's length, the number of trials and seeds): past a cap a sweep
+would only fail later, after a long enqueueing or compile.
 """
 
 from __future__ import annotations
@@ -33,11 +35,12 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import reprlib
 import tomllib
 from pathlib import Path
 from typing import Any
 
-from ddpg_jax.config import Config
+from ddpg_jax.config import UINT32_MAX, Config, read_capped
 from ddpg_jax.ondevice.batch import parse_seeds
 
 SAMPLERS = ("grid", "random", "tpe")
@@ -56,6 +59,14 @@ SWEEP_KEYS: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "loop": (str, "auto"),
 }
 LOOPS = ("auto", "device", "host")
+MAX_TRIALS = 10_000  # each is enqueued in the study before the first one trains
+MAX_VALUES = 1_000  # values of one searched field, each checked as a config
+MAX_SEEDS = 1_000
+MAX_NAME = 128
+MAX_BASELINE_RUNS = 1_000  # one process each
+# [sweep] key -> the largest value allowed.
+INT_CAPS = {"trials": MAX_TRIALS, "batch_trials": MAX_TRIALS, "sampler_seed": UINT32_MAX,
+            "host_baseline_runs": MAX_BASELINE_RUNS}
 
 
 class SweepFileError(ValueError):
@@ -112,16 +123,23 @@ def load_spec(path: str | Path) -> SweepSpec:
     path = Path(path)
     where = str(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = read_capped(path, "sweep file").decode("utf-8")
     except FileNotFoundError:
         raise SweepFileError(f"sweep file {where!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as e:
         raise SweepFileError(f"sweep file {where!r} cannot be read: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SweepFileError(f"sweep file {where!r} is not valid TOML: {e}") from None
+    except ValueError as e:  # larger than the cap
+        raise SweepFileError(str(e)) from None
+    try:
+        data = tomllib.loads(text)
+    except RecursionError:
+        raise SweepFileError(f"sweep file {where!r} nests its values too deeply; allowed: the "
+                             "tables [sweep], [base] and [space] of key = value") from None
+    except ValueError as e:  # TOMLDecodeError, or an integer over Python's digit limit
+        raise SweepFileError(f"sweep file {where!r} is not valid TOML: {_cut(str(e), 200)}") from None
 
     def fail(key: str, reason: str):
-        raise SweepFileError(f"sweep file {where!r}: {key}: {reason}")
+        raise SweepFileError(f"sweep file {where!r}: {_cut(key)}: {reason}")
 
     unknown = sorted(set(data) - {"sweep", "base", "space"})
     if unknown:
@@ -148,6 +166,9 @@ def load_spec(path: str | Path) -> SweepSpec:
             fail("[sweep].loop", f"'device': {e}")
     if sweep["sampler"] == "grid":
         points = math.prod(len(p.values) for p in space)
+        if points > MAX_TRIALS:
+            fail("[space]", f"a grid of {points} points is too large; allowed: at most {MAX_TRIALS} "
+                 'trials (fewer values, or sampler = "random" with trials = N)')
         if sweep["trials"] is not None and sweep["trials"] != points:
             fail("[sweep].trials", f"{sweep['trials']} is invalid for a grid of {points} points; "
                  "allowed: leave it out (every point is one trial)")
@@ -174,32 +195,55 @@ def _sweep_table(table: dict, stem: str, fail) -> dict[str, Any]:
                 fail(f"[sweep].{key}", "is required")
         if isinstance(value, bool) or not isinstance(value, kind):
             names = " or ".join(t.__name__ for t in (kind if isinstance(kind, tuple) else (kind,)))
-            fail(f"[sweep].{key}", f"{value!r} has the wrong type; allowed: {names}")
+            fail(f"[sweep].{key}", f"{_brief(value)} has the wrong type; allowed: {names}")
         out[key] = value
     for key, allowed in (("sampler", SAMPLERS), ("metric", METRICS), ("direction", DIRECTIONS),
                          ("loop", LOOPS)):
         if out[key] not in allowed:
-            fail(f"[sweep].{key}", f"{out[key]!r} is unknown; allowed: {', '.join(allowed)}")
+            fail(f"[sweep].{key}", f"{_brief(out[key])} is unknown; allowed: {', '.join(allowed)}")
     for key in ("trials", "total_steps", "batch_trials"):
         if out[key] is not None and out[key] <= 0:
-            fail(f"[sweep].{key}", f"{out[key]} is invalid; allowed: a positive integer")
+            fail(f"[sweep].{key}", f"{_brief(out[key])} is invalid; allowed: a positive integer")
     for key in ("sampler_seed", "host_baseline_runs"):
         if out[key] < 0:
-            fail(f"[sweep].{key}", f"{out[key]} is invalid; allowed: a non-negative integer")
-    seeds = out["seeds"]
+            fail(f"[sweep].{key}", f"{_brief(out[key])} is invalid; allowed: a non-negative integer")
+    for key, cap in INT_CAPS.items():
+        if out[key] is not None and out[key] > cap:
+            fail(f"[sweep].{key}", f"{_brief(out[key])} is too large; allowed: at most {cap}")
+    out["seeds"] = _seeds(out["seeds"], fail)
+    if not out["name"].strip() or "/" in out["name"] or len(out["name"]) > MAX_NAME:
+        fail("[sweep].name", f"{_brief(out['name'])} is invalid; allowed: a non-empty name without "
+             f"'/', at most {MAX_NAME} characters")
+    return out
+
+
+def _seeds(seeds: Any, fail) -> tuple[int, ...]:
+    count = len(seeds) if isinstance(seeds, list) else _seed_count(str(seeds))
+    if count > MAX_SEEDS:
+        fail("[sweep].seeds", f"{_brief(seeds)} names {count} seeds; allowed: at most {MAX_SEEDS}")
     try:
         if isinstance(seeds, list):
             if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
                 raise ValueError
-            out["seeds"] = tuple(dict.fromkeys(seeds))
-        else:
-            out["seeds"] = tuple(parse_seeds(str(seeds)))
+            return tuple(dict.fromkeys(seeds))
+        return tuple(parse_seeds(str(seeds)))
     except ValueError:
-        fail("[sweep].seeds", f"{seeds!r} is invalid; allowed: e.g. \"0-7\", \"0,3,5\" or a "
+        fail("[sweep].seeds", f"{_brief(seeds)} is invalid; allowed: e.g. \"0-7\", \"0,3,5\" or a "
              "list of non-negative integers")
-    if not out["name"].strip() or "/" in out["name"]:
-        fail("[sweep].name", f"{out['name']!r} is invalid; allowed: a non-empty name without '/'")
-    return out
+
+
+def _seed_count(text: str) -> int:
+    """How many seeds ``"0-7,9"`` names, at most (0 where it is not of that form)."""
+    if len(text) > 10 * MAX_SEEDS:
+        return len(text)  # more parts than seeds allowed
+    count = 0
+    for part in text.split(","):
+        lo, _, hi = part.strip().partition("-")
+        try:
+            count += max(0, int(hi or lo) - int(lo) + 1)
+        except ValueError:
+            return 0  # parse_seeds names the fault
+    return count
 
 
 def _space(table: dict, sampler: str, base: dict, total_steps: int, fail) -> tuple[Param, ...]:
@@ -226,24 +270,46 @@ def _param(name: str, value: Any, sampler: str, key: str, fail) -> Param:
     if isinstance(value, list):
         if not value:
             fail(key, "is an empty list; allowed: at least one value")
+        if len(value) > MAX_VALUES:
+            fail(key, f"is a list of {len(value)} values; allowed: at most {MAX_VALUES}")
         return Param(name, "grid" if sampler == "grid" else "choice", tuple(value))
     if not isinstance(value, dict):
-        fail(key, f"{value!r} has the wrong type; allowed: a list of values, or a table "
+        fail(key, f"{_brief(value)} has the wrong type; allowed: a list of values, or a table "
              "{ uniform = [lo, hi] }, { log_uniform = [lo, hi] }, { choice = [...] }")
     if sampler == "grid":
         fail(key, "a grid sweep takes lists of values only; allowed: a list, or sampler = "
              "\"random\" or \"tpe\" for distributions")
     if len(value) != 1 or next(iter(value)) not in DISTRIBUTIONS:
-        fail(key, f"{value!r} is not a distribution; allowed: one of {', '.join(DISTRIBUTIONS)}")
+        fail(key, f"{_brief(value)} is not a distribution; allowed: one of {', '.join(DISTRIBUTIONS)}")
     kind, arg = next(iter(value.items()))
     if not isinstance(arg, list) or not arg:
-        fail(key, f"{kind} takes a non-empty list, got {arg!r}")
+        fail(key, f"{kind} takes a non-empty list, got {_brief(arg)}")
+    if len(arg) > MAX_VALUES:
+        fail(key, f"{kind} is a list of {len(arg)} values; allowed: at most {MAX_VALUES}")
     if kind == "choice":
         return Param(name, "choice", tuple(arg))
     if len(arg) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in arg):
-        fail(key, f"{kind} takes [low, high] (two numbers), got {arg!r}")
+        fail(key, f"{kind} takes [low, high] (two numbers), got {_brief(arg)}")
     low, high = float(arg[0]), float(arg[1])
     if not low < high or (kind == "log_uniform" and low <= 0):
         fail(key, f"{kind} [{low:g}, {high:g}] is invalid; allowed: low < high"
              + (", low > 0" if kind == "log_uniform" else ""))
     return Param(name, kind, low=low, high=high)
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 60
+_REPR.maxlist = _REPR.maxdict = 6
+_REPR.maxlevel = 3
+
+
+def _brief(value: Any) -> str:
+    """A repr short enough for an error line, however long or deep ``value`` is."""
+    try:
+        return _REPR.repr(value)
+    except (ValueError, RecursionError):  # an integer over Python's digit limit
+        return f"<{type(value).__name__}>"
+
+
+def _cut(text: str, limit: int = 80) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
