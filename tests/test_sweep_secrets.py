@@ -148,3 +148,48 @@ def test_the_cli_refuses_a_query_string_password_in_one_line_and_writes_nothing(
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "?password=" in err, err
     assert "qs-secret" not in err and not (tmp_path / "out").exists()
+
+
+# -- report: its help and its password ---------------------------------------------------------
+
+def test_report_help_shows_a_plain_percent_and_the_password_file_option(capsys):
+    from ddpg_jax.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["report", "--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and "95% CI" in out and "%%" not in out and "--storage-password-file" in out
+
+
+def test_report_takes_a_password_file(tmp_path, capsys):
+    from ddpg_jax.cli import main
+
+    (tmp_path / "pw").write_text("x\n")
+    assert main(["report", str(tmp_path / "none"), "--storage-password-file", str(tmp_path / "pw")]) == 2
+    err = capsys.readouterr().err
+    assert "is not a sweep directory" in err, err  # the option itself is known
+
+
+@pytest.mark.slow
+def test_report_of_a_postgresql_sweep_takes_its_password_from_a_file_or_the_environment(
+        tmp_path, monkeypatch, capsys):
+    from ddpg_jax.cli import main
+
+    base, password = _postgres()
+    path = tmp_path / "one.toml"
+    path.write_text(f"[sweep]\n{HOST_SWEEP}\n[base]\n{HOST_BASE}\n[space]\nactor_lr = [1e-4]\n")
+    out, study = tmp_path / "out", f"report-{uuid.uuid4().hex[:8]}"
+    assert main(["sweep", str(path), "--dir", str(out), "--storage", base, "--study", study,
+                 "--no-progress", "--quiet"]) == 0
+    monkeypatch.delenv(PASSWORD_ENV)
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 2  # sweep.json's storage, and no password for it
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "needs a password" in err and "--storage-password-file" in err
+    (tmp_path / "pw").write_text(password + "\n")
+    assert main(["report", str(out), "--storage-password-file", str(tmp_path / "pw")]) == 0
+    assert main(["report", str(out), "--storage", base, "--storage-password-file", str(tmp_path / "pw")]) == 0
+    monkeypatch.setenv(PASSWORD_ENV, password)
+    assert main(["report", str(out)]) == 0
+    text = (out / "report" / "README.md").read_text()
+    assert password not in text and ":***@" in text and "| complete |" in text

@@ -86,13 +86,17 @@ def _sweep(argv: list[str]) -> int:
 def _report(argv: list[str]) -> int:
     parser = _Parser(prog="ddpg-jax report", description=(
         "Write a Markdown report of a sweep (README.md, curves.png, params.png): every trial "
-        "with its 95%% CI, the best trials' IQM learning curves with bootstrap bands, each "
+        "with its 95% CI, the best trials' IQM learning curves with bootstrap bands, each "
         "parameter against the metric, and the sweep's throughput."))
     parser.add_argument("sweep_dir", type=Path, metavar="SWEEP_DIR")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="where to write (default: SWEEP_DIR/report)")
     parser.add_argument("--storage", default=None, metavar="URL",
-                        help="the sweep's storage, when it is not the SQLite file in SWEEP_DIR")
+                        help="the sweep's storage, without its password (default: the one its "
+                             "sweep.json names)")
+    parser.add_argument("--storage-password-file", type=Path, default=None, metavar="FILE",
+                        help="a file holding the storage's password (one line; or "
+                             "$DDPG_JAX_STORAGE_PASSWORD)")
     parser.add_argument("--study", default=None, metavar="NAME")
     parser.add_argument("--curves", type=int, default=3, metavar="N",
                         help="learning curves of the N best trials (default: 3)")
@@ -107,8 +111,8 @@ def _report(argv: list[str]) -> int:
     from ddpg_jax.sweep.report import write_report
     from ddpg_jax.sweep.storage import resolve_url
 
-    url = resolve_url(args.storage, args.sweep_dir) if args.storage else None
+    url = resolve_url(args.storage, args.sweep_dir, args.storage_password_file) if args.storage else None
     path = write_report(args.sweep_dir, args.out, url=url, study_name=args.study, curves=args.curves,
-                        notes=args.notes)
+                        notes=args.notes, password_file=args.storage_password_file)
     print(json.dumps({"report": str(path)}))
     return 0

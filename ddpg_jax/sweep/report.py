@@ -14,7 +14,6 @@ From the study (Optuna's storage) and the trials' run directories:
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -24,29 +23,11 @@ import numpy as np
 from ddpg_jax.atomic import atomic_open, write_atomic
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import first_step_at_or_above, iqm, iqm_curve_band
-from ddpg_jax.sweep.storage import default_url, open_storage, redact
+from ddpg_jax.sweep.storage import redact
+from ddpg_jax.sweep.study import load_sweep
 from ddpg_jax.sweep.worker import trial_dir
 
 BEST_CURVES = 3
-
-
-def _study(sweep_dir: Path, url: str | None, study_name: str | None):
-    import optuna
-
-    info_path = sweep_dir / "sweep.json"
-    if not info_path.exists():
-        raise ValueError(f"{str(sweep_dir)!r} is not a sweep directory (no sweep.json); allowed: "
-                         "the --dir of a ddpg-jax sweep")
-    info = json.loads(info_path.read_text())
-    if url is None and info["storage"] is None:
-        url = default_url(sweep_dir)
-    elif url is None:
-        if "***" in info["storage"]:
-            raise ValueError("the sweep's storage needs a password; allowed: --storage URL with "
-                             "the password in $DDPG_JAX_STORAGE_PASSWORD")
-        url = info["storage"]
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    return optuna.load_study(study_name=study_name or info["study"], storage=open_storage(url)), info
 
 
 def _curves(sweep_dir: Path, number: int, seeds: list[int]):
@@ -94,17 +75,18 @@ def _median_to_200(sweep_dir: Path, trial) -> str:
 
 def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, url: str | None = None,
                  study_name: str | None = None, curves: int = BEST_CURVES,
-                 notes: str | Path | None = None) -> Path:
+                 notes: str | Path | None = None, password_file: str | Path | None = None) -> Path:
     """Writes ``OUT/README.md``, ``OUT/curves.png`` and ``OUT/params.png`` (default
     ``OUT``: ``SWEEP_DIR/report``) with the learning curves of the ``curves`` best trials;
     returns the Markdown file's path. ``notes``: a Markdown file (a reading of the
-    results) put in after the summary, so a regenerated report keeps it."""
+    results) put in after the summary, so a regenerated report keeps it.
+    ``password_file``: the storage's password, where ``url`` is None (sweep.json's)."""
     from optuna.trial import TrialState
 
     sweep_dir = Path(sweep_dir)
     out = Path(out) if out is not None else sweep_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
-    study, info = _study(sweep_dir, url, study_name)
+    study, info = load_sweep(sweep_dir, url, study_name, password_file)
     spec = study.user_attrs.get("ddpg_jax_spec", {})
     maximize = spec.get("direction", "maximize") == "maximize"
     trials = study.get_trials(deepcopy=False)

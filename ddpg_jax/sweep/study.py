@@ -1,17 +1,27 @@
 """The Optuna study of a sweep: its sampler, its creation (every trial enqueued once, by
 exactly one worker), the check that a continued study was made from the same sweep file,
-and a trial's suggestion of one parameter."""
+a trial's suggestion of one parameter, and the study of a sweep directory loaded again."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
+import os
 import time
+from pathlib import Path
 from typing import Any
 
 from ddpg_jax.config import Config
 from ddpg_jax.sweep.spec import Param, SweepSpec
+from ddpg_jax.sweep.storage import (
+    PASSWORD_ENV,
+    default_url,
+    open_storage,
+    redact,
+    resolve_url,
+    without_password,
+)
 
 
 def fingerprint(spec: SweepSpec) -> dict[str, Any]:
@@ -75,3 +85,32 @@ def suggest(trial, p: Param) -> Any:
     if integer:
         return trial.suggest_int(p.name, math.ceil(p.low), math.floor(p.high), log=p.kind == "log_uniform")
     return trial.suggest_float(p.name, p.low, p.high, log=p.kind == "log_uniform")
+
+
+def load_sweep(sweep_dir: Path, url: str | None = None, study_name: str | None = None,
+               password_file: str | Path | None = None):
+    """The study of the sweep in ``sweep_dir`` and its sweep.json: on ``url``, or on the
+    storage sweep.json names (the password, where it needs one, from ``password_file`` or
+    $DDPG_JAX_STORAGE_PASSWORD).
+
+    Raises:
+      ValueError: no sweep directory, or no password for a storage that needs one.
+    """
+    import optuna
+
+    sweep_dir = Path(sweep_dir)
+    info_path = sweep_dir / "sweep.json"
+    if not info_path.exists():
+        raise ValueError(f"{str(sweep_dir)!r} is not a sweep directory (no sweep.json); allowed: "
+                         "the --dir of a ddpg-jax sweep")
+    info = json.loads(info_path.read_text())
+    if url is None and info["storage"] is None:
+        url = default_url(sweep_dir)
+    elif url is None:
+        stored, had_password = without_password(info["storage"])
+        if had_password and password_file is None and not os.environ.get(PASSWORD_ENV):
+            raise ValueError(f"the sweep's storage {redact(stored)} needs a password; allowed: "
+                             f"${PASSWORD_ENV} or --storage-password-file")
+        url = resolve_url(stored, sweep_dir, password_file)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna.load_study(study_name=study_name or info["study"], storage=open_storage(url)), info
