@@ -306,8 +306,11 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
 
     sweep_dir = Path(sweep_dir)
     name = study_name or spec.name
-    retry = Retry(url, log=None if quiet else lambda text: print(f"sweep {name}: {text}", file=sys.stderr,
-                                                                  flush=True))
+    def say(text: str) -> None:
+        if not quiet:
+            print(f"sweep {name}: {text}", file=sys.stderr, flush=True)
+
+    retry = Retry(url, log=say)  # every storage call from here on rides out a lost connection
     remote = not url.startswith("sqlite")
     storage = open_storage(url) if remote else None  # unreachable: nothing is written
     sweep_dir.mkdir(parents=True, exist_ok=True)
