@@ -29,7 +29,8 @@ def _sweep(argv: list[str]) -> int:
     parser.add_argument("--storage", default=None, metavar="URL",
                         help="Optuna storage URL without its password, e.g. postgresql://USER@HOST/DB "
                              "(default: sqlite:///DIR/study.db); the password comes from "
-                             "$DDPG_JAX_STORAGE_PASSWORD or --storage-password-file")
+                             "$DDPG_JAX_STORAGE_PASSWORD or --storage-password-file; a lost "
+                             "connection is retried for $DDPG_JAX_STORAGE_RETRY_SECONDS (default: 300)")
     parser.add_argument("--storage-password-file", type=Path, default=None, metavar="FILE",
                         help="a file holding the storage's password (one line)")
     parser.add_argument("--study", default=None, metavar="NAME", help="the study's name (default: the sweep's name)")
@@ -59,7 +60,8 @@ def _sweep(argv: list[str]) -> int:
 
     compile_cache.enable(args.compile_cache)
     from ddpg_jax.console import TrainingInterrupted
-    from ddpg_jax.sweep.worker import WorkersFailed, run_sweep
+    from ddpg_jax.sweep.children import WorkersFailed
+    from ddpg_jax.sweep.worker import run_sweep
 
     try:
         result = run_sweep(spec, sweep_dir, url, study_name=args.study, workers=args.workers,
@@ -84,13 +86,17 @@ def _sweep(argv: list[str]) -> int:
 def _report(argv: list[str]) -> int:
     parser = _Parser(prog="ddpg-jax report", description=(
         "Write a Markdown report of a sweep (README.md, curves.png, params.png): every trial "
-        "with its 95%% CI, the best trials' IQM learning curves with bootstrap bands, each "
+        "with its 95% CI, the best trials' IQM learning curves with bootstrap bands, each "
         "parameter against the metric, and the sweep's throughput."))
     parser.add_argument("sweep_dir", type=Path, metavar="SWEEP_DIR")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="where to write (default: SWEEP_DIR/report)")
     parser.add_argument("--storage", default=None, metavar="URL",
-                        help="the sweep's storage, when it is not the SQLite file in SWEEP_DIR")
+                        help="the sweep's storage, without its password (default: the one its "
+                             "sweep.json names)")
+    parser.add_argument("--storage-password-file", type=Path, default=None, metavar="FILE",
+                        help="a file holding the storage's password (one line; or "
+                             "$DDPG_JAX_STORAGE_PASSWORD)")
     parser.add_argument("--study", default=None, metavar="NAME")
     parser.add_argument("--curves", type=int, default=3, metavar="N",
                         help="learning curves of the N best trials (default: 3)")
@@ -105,8 +111,8 @@ def _report(argv: list[str]) -> int:
     from ddpg_jax.sweep.report import write_report
     from ddpg_jax.sweep.storage import resolve_url
 
-    url = resolve_url(args.storage, args.sweep_dir) if args.storage else None
+    url = resolve_url(args.storage, args.sweep_dir, args.storage_password_file) if args.storage else None
     path = write_report(args.sweep_dir, args.out, url=url, study_name=args.study, curves=args.curves,
-                        notes=args.notes)
+                        notes=args.notes, password_file=args.storage_password_file)
     print(json.dumps({"report": str(path)}))
     return 0
