@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from ddpg_jax.atomic import atomic_open
+from ddpg_jax.errors import CheckpointError  # noqa: F401 (importable from here too)
 
 FORMAT = "ddpg_jax.checkpoint"
 # 3: a training run stores its observation as an array leaf, no longer in the header.
@@ -35,10 +36,6 @@ VERSION = 3
 _HEADER = "__header__"
 _MAX_HEADER_BYTES = 64 * 2**20
 _NAME = re.compile(r"^step-(\d{10})\.npz$")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be loaded; the message names the file and the reason."""
 
 
 def corrupt(path: str | Path, reason: Any) -> CheckpointError:

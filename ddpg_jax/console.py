@@ -8,8 +8,9 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-from pathlib import Path
 from typing import Any
+
+from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted  # noqa: F401 (importable from here too)
 
 # The training bar's fields: (column format, field, initial value).
 TRAIN_FIELDS = (
@@ -103,17 +104,3 @@ class StopSignals:
     def __exit__(self, *exc: Any) -> None:
         for s, handler in self.previous.items():
             signal.signal(s, handler)
-
-
-class TrainingInterrupted(Exception):
-    """SIGINT or SIGTERM stopped training; a checkpoint of the last finished step was written."""
-
-    def __init__(self, signum: int, step: int, checkpoint: Path | None, run_dir: Path):
-        self.signum, self.step, self.checkpoint, self.run_dir = signum, step, checkpoint, run_dir
-        self.exit_code = 128 + signum  # the shell's convention: 130 for SIGINT, 143 for SIGTERM
-        where = f"wrote {checkpoint}" if checkpoint else "no checkpoint written"
-        super().__init__(f"{signal.Signals(signum).name} at step {step}; {where}")
-
-
-class TrainingDiverged(RuntimeError):
-    """A loss, the action or a parameter became non-finite; nothing after it was saved."""

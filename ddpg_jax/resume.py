@@ -37,6 +37,7 @@ from ddpg_jax.checkpoint import (
 )
 from ddpg_jax.config import Config
 from ddpg_jax.envs import EnvSpec, env_snapshot, make_env, restore_env
+from ddpg_jax.errors import NonFiniteParameters  # noqa: F401 (importable from here too)
 from ddpg_jax.rundir import CHECKPOINT_DIR, FINAL_FILES
 from ddpg_jax.runlog import rewind
 from ddpg_jax.train_step import TrainState, TrainStep, train_step_for
@@ -47,12 +48,6 @@ RESUME_MUTABLE = ("total_steps", "checkpoint_every", "keep_checkpoints")
 # The observation as the train step takes it (``pack`` casts to float32): the resumed
 # run computes exactly what the first one did.
 OBS_DTYPE = np.float32
-
-
-class NonFiniteParameters(CheckpointError):
-    """A checkpoint whose parameters are not all finite (training never saves one)."""
-
-    exit_code = 1  # a wrong result refused, not a usage error
 
 
 def non_finite_parts(state: TrainState) -> list[str]:

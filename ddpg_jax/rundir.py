@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from ddpg_jax.config import Config
+from ddpg_jax.errors import RunDirBusy  # noqa: F401 (importable from here too)
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
              "checkpoint.npz", "rewards.png", "timing.json", "tensorboard")  # tracking.TENSORBOARD_DIR
@@ -24,10 +25,6 @@ CHECKPOINT_DIR = "checkpoints"
 # Written last, in this order: a run that has all of them has finished.
 FINAL_FILES = ("eval.json", "rewards.png", "timing.json")
 LOCK_FILE = ".lock"
-
-
-class RunDirBusy(ValueError):
-    """Another process holds the run directory's lock."""
 
 
 class RunLock:

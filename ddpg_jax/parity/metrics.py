@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddpg_jax.agent import AgentState
+from ddpg_jax.errors import ParityError  # noqa: F401 (importable from here too)
 
 DTYPES = ("float32", "float64")
 
@@ -47,10 +48,6 @@ RELATIVE = "rel = max|jax - torch| / max(max|torch|, tiny)"
 _GROUPS = {"actor_params": "actor", "critic_params": "critic", "actor_opt": "actor_adam",
            "critic_opt": "critic_adam", "step": "updates", "critic2_params": "critic2",
            "critic2_opt": "critic2_adam"}
-
-
-class ParityError(RuntimeError):
-    """The two implementations disagree on what happens (not only by how much)."""
 
 
 @dataclasses.dataclass

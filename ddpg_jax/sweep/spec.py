@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from ddpg_jax.config import Config
+from ddpg_jax.errors import SweepFileError  # noqa: F401 (importable from here too)
 from ddpg_jax.ondevice.batch import parse_seeds
 
 SAMPLERS = ("grid", "random", "tpe")
@@ -56,10 +57,6 @@ SWEEP_KEYS: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "loop": (str, "auto"),
 }
 LOOPS = ("auto", "device", "host")
-
-
-class SweepFileError(ValueError):
-    """A sweep file that cannot run: the file, the key and the reason."""
 
 
 @dataclasses.dataclass(frozen=True)

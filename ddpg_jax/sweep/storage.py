@@ -26,14 +26,12 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from ddpg_jax.errors import StorageError  # noqa: F401 (importable from here too)
+
 PASSWORD_ENV = "DDPG_JAX_STORAGE_PASSWORD"
 STALE_SECONDS = 120.0
 HEARTBEAT_SECONDS = 10.0
 DEFAULT_DB = "study.db"
-
-
-class StorageError(ValueError):
-    """A storage URL that is malformed, carries a password, or cannot be reached."""
 
 
 def default_url(sweep_dir: str | Path) -> str:
