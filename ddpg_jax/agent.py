@@ -36,10 +36,10 @@ import jax.numpy as jnp
 import optax
 
 from ddpg_jax.config import Config
-from ddpg_jax.envs.pixels import FRAMES, SIZE
 from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.networks import Encoder, Networks, make_networks
 from ddpg_jax.optim import optimizer as make_optimizer
+from ddpg_jax.pixel_format import FRAMES, SIZE
 from ddpg_jax.replay.base import Batch
 
 

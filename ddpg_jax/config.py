@@ -20,7 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from ddpg_jax.replay.base import FLOAT32_MAX, check_n_step, check_per
+from ddpg_jax.pixel_format import pixels_id
+from ddpg_jax.replay_settings import FLOAT32_MAX, check_n_step, check_per
 
 NoiseKind = Literal["ou", "gaussian"]
 BufferKind = Literal["uniform", "prioritized"]
@@ -179,8 +180,6 @@ class Config:
         """The Gymnasium id the run makes: ``env_id``, or its pixel variant (``envs.pixels``)."""
         if not self.pixels:
             return self.env_id
-        from ddpg_jax.envs.pixels import pixels_id  # gymnasium and PIL, only when asked for
-
         return pixels_id(self.env_id)
 
     def replace(self, **changes: Any) -> Config:

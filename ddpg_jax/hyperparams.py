@@ -15,12 +15,14 @@ never field by field.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from ddpg_jax.config import Config
-from ddpg_jax.replay.nstep import discount_powers
+from ddpg_jax.replay_settings import discount_powers
+
+if TYPE_CHECKING:  # annotations only: hyperparams sits on the floor of config
+    from ddpg_jax.config import Config
 
 # The config fields that are leaves, in the order of Hyperparams' leading fields.
 FLOAT_FIELDS = ("actor_lr", "critic_lr", "tau", "gamma", "noise_scale", "ou_theta",
@@ -53,21 +55,38 @@ def hyperparams_of(config: Config, dtype: Any = np.float32) -> Hyperparams:
                        gamma_powers=cast(discount_powers(config.gamma, config.n_step)))
 
 
+def structure_of(config: Config) -> dict[str, Any]:
+    """The fields that fix a compiled call's structure: every field but the seed and the
+    float hyperparameters (``FLOAT_FIELDS``), as in ``config.to_dict()``."""
+    return {k: v for k, v in config.to_dict().items() if k not in ("seed", *FLOAT_FIELDS)}
+
+
+def check_same_structure(configs: Sequence[Config]) -> Config:
+    """The first of ``configs``, once every other one has its structure (``structure_of``):
+    runs that one compiled call can train together.
+
+    Raises:
+      ValueError: ``configs`` is empty, or a structural field differs, naming the field,
+        both values and the fields allowed to differ.
+    """
+    if not configs:
+        raise ValueError("configs is empty; allowed: one config or more")
+    first = structure_of(configs[0])
+    for other in configs[1:]:
+        for name, value in structure_of(other).items():
+            if value != first[name]:
+                raise ValueError(
+                    f"{name}={value!r} differs from {first[name]!r} across the runs; allowed to "
+                    f"differ in one compiled call: seed, {', '.join(FLOAT_FIELDS)}")
+    return configs[0]
+
+
 def stack_hyperparams(configs: Sequence[Config], dtype: Any = np.float32) -> Hyperparams:
     """The hyperparameters of ``configs`` stacked on a leading runs axis, for ``jax.vmap``.
 
     Raises:
-      ValueError: the configs differ in a field that is not a float hyperparameter
-        (one compiled call needs one structure).
+      ValueError: as ``check_same_structure`` (one compiled call needs one structure).
     """
-    if not configs:
-        raise ValueError("configs is empty; allowed: one config or more")
-    first = configs[0].to_dict()
-    for other in configs[1:]:
-        for name, value in other.to_dict().items():
-            if name not in FLOAT_FIELDS and name != "seed" and value != first[name]:
-                raise ValueError(
-                    f"{name}={value!r} differs from {first[name]!r} across the runs; allowed: "
-                    f"runs that differ only in {', '.join(FLOAT_FIELDS)} (and seed)")
+    check_same_structure(configs)
     each = [hyperparams_of(c, dtype) for c in configs]
     return Hyperparams(*(np.stack(leaves) for leaves in zip(*each, strict=True)))

@@ -10,13 +10,14 @@ by the caller, and nothing is lost between calls.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from ddpg_jax.config import Config
-from ddpg_jax.hyperparams import Hyperparams
+if TYPE_CHECKING:  # annotations only: noise sits on the floor of config and hyperparams
+    from ddpg_jax.config import Config
+    from ddpg_jax.hyperparams import Hyperparams
 
 
 class Noise(NamedTuple):

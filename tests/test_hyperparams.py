@@ -7,7 +7,13 @@ import pytest
 from stepping import host_call
 
 from ddpg_jax.config import Config
-from ddpg_jax.hyperparams import FLOAT_FIELDS, hyperparams_of, stack_hyperparams
+from ddpg_jax.hyperparams import (
+    FLOAT_FIELDS,
+    check_same_structure,
+    hyperparams_of,
+    stack_hyperparams,
+    structure_of,
+)
 from ddpg_jax.train_step import train_step_for
 
 SMALL = Config(hidden_sizes=(16, 16), batch_size=8, buffer_size=64, learning_starts=8,
@@ -78,3 +84,16 @@ def test_stack_refuses_structural_differences():
     stacked = stack_hyperparams([SMALL.replace(seed=1), SMALL.replace(seed=2, tau=0.1)])
     np.testing.assert_array_equal(stacked.tau, np.float32([0.005, 0.1]))
     assert stacked.gamma_powers.shape == (2, 3)
+
+
+def test_one_structure_check_for_every_batch():
+    """stack_hyperparams, the on-device driver and the sweep's grouping share one rule."""
+    varied = SMALL.replace(seed=3, actor_lr=1e-3, per_beta0=0.5, gamma=0.9)
+    assert check_same_structure([SMALL, varied]) is SMALL
+    assert structure_of(varied) == structure_of(SMALL)
+    assert "seed" not in structure_of(SMALL) and not set(FLOAT_FIELDS) & set(structure_of(SMALL))
+    with pytest.raises(ValueError, match=r"n_step=3 differs from 2 across the runs; allowed to "
+                                         r"differ in one compiled call: seed, actor_lr"):
+        check_same_structure([SMALL, varied.replace(n_step=3)])
+    with pytest.raises(ValueError, match="configs is empty"):
+        check_same_structure([])

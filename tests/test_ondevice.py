@@ -14,6 +14,7 @@ semantics. Everything the host driver does (segments, interrupts, resume) is bit
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -25,11 +26,12 @@ import numpy as np
 import pytest
 
 from ddpg_jax.cli import main
+from ddpg_jax.cli.values import parse_seeds, parse_values
 from ddpg_jax.config import Config
 from ddpg_jax.console import TrainingInterrupted
-from ddpg_jax.hyperparams import stack_hyperparams
+from ddpg_jax.hyperparams import check_same_structure, stack_hyperparams
 from ddpg_jax.ondevice import make_runner, seed_keys, train, train_many
-from ddpg_jax.ondevice.batch import check_batch, check_memory, combinations, parse_seeds
+from ddpg_jax.ondevice.batch import check_memory, combinations
 from ddpg_jax.ondevice.driver import resume_batch, train_runs
 from ddpg_jax.resume import load_run
 from ddpg_jax.runlog import read_metrics
@@ -251,8 +253,8 @@ def test_clear_errors(capsys):
     with pytest.raises(ValueError, match="buffer_size=100000 is invalid for 512 on-device runs"):
         check_memory(Config(hidden_sizes=(32, 32)), 512, 3, 1, available=2**30)
     check_memory(Config(), 8, 3, 1, available=2**34)
-    with pytest.raises(ValueError, match="batch_size differs between runs"):
-        check_batch([Config(), Config(batch_size=64)])
+    with pytest.raises(ValueError, match="batch_size=64 differs from 128 across the runs"):
+        check_same_structure([Config(), Config(batch_size=64)])
     assert parse_seeds("0-3,8") == [0, 1, 2, 3, 8]
     with pytest.raises(ValueError, match="seeds='3-1' is invalid"):
         parse_seeds("3-1")
@@ -281,3 +283,30 @@ def test_a_batch_into_a_run_directory_another_process_writes_is_refused(tmp_path
         with pytest.raises(RunDirBusy, match="seed1"):
             train_runs([config, config.replace(seed=1)], tmp_path, ["seed0", "seed1"], quiet=True)
     assert not (tmp_path / "seed0" / "metrics.jsonl").exists()
+
+
+@pytest.mark.parametrize("text, says", [
+    ("0-", "seeds='0-' has the open range '0-'"),
+    ("", "seeds='' is empty"),
+    ("0,0", "seeds='0,0' names seed 0 twice"),
+    ("0-3,2", "names seed 2 twice"),
+    ("3-1", "seeds='3-1' is invalid at '3-1'"),
+    ("1,,2", "is invalid at ''"),
+    ("0-99999", "names more than 10000 seeds"),
+])
+def test_seed_lists_that_name_no_clear_set_are_refused(text, says):
+    with pytest.raises(ValueError, match=re.escape(says)):
+        parse_seeds(text)
+
+
+def test_distinct_values_name_distinct_runs():
+    configs, names = combinations(Config(), [0], {"actor_lr": [1e-4, 1.0000001e-4]})
+    assert names == ["seed0-actor_lr0.0001", "seed0-actor_lr0.00010000001"]
+    with pytest.raises(ValueError, match="gives a value twice"):
+        combinations(Config(), [0], {"actor_lr": [1e-4, 0.0001]})
+    with pytest.raises(ValueError, match="names a seed twice"):
+        combinations(Config(), [1, 1], {})
+    with pytest.raises(ValueError, match=re.escape("actor_lr='1e-4,0.0001' gives a value twice")):
+        parse_values("actor_lr", "1e-4,0.0001")
+    with pytest.raises(ValueError, match=re.escape("actor_lr='1e-4,' is invalid")):
+        parse_values("actor_lr", "1e-4,")

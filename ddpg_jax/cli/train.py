@@ -77,7 +77,8 @@ def _train(argv: list[str]) -> int:
 def _train_on_device(argv: list[str]) -> int:
     """``train --on-device``: all combinations of ``--seeds`` and the comma-separated values
     of the float hyperparameters in one compiled call, one run directory each."""
-    from ddpg_jax.ondevice.batch import HYPER_FIELDS, combinations, parse_seeds, parse_values
+    from ddpg_jax.cli.values import parse_seeds, parse_values
+    from ddpg_jax.ondevice.batch import HYPER_FIELDS, combinations
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--seeds", default=None)

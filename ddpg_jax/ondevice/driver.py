@@ -1,7 +1,7 @@
 """The host side of on-device runs: one compiled call per segment for all runs, a progress
 bar, Ctrl-C at a segment boundary, run directories like the host loop's, and resume.
 
-``train_runs(configs, root, names)`` trains the runs of one batch (``batch.check_batch``)
+``train_runs(configs, root, names)`` trains the runs of one batch (``hyperparams.check_same_structure``)
 together and writes ``root/NAME/`` for each: ``config.json``, ``metrics.jsonl`` and
 ``episodes.csv`` (episode, train and eval records, as the host loop writes them; the
 evaluations are the device's, on the same fixed starts), ``checkpoints/step-N.npz``
@@ -43,7 +43,8 @@ from ddpg_jax.config import Config
 from ddpg_jax.console import Progress, StopSignals, TrainingDiverged, TrainingInterrupted
 from ddpg_jax.envs import EnvSpec, PendulumState
 from ddpg_jax.evaluation import convergence_step, evaluate
-from ddpg_jax.ondevice.batch import check_batch, check_memory, stacked_hyperparams
+from ddpg_jax.hyperparams import check_same_structure
+from ddpg_jax.ondevice.batch import check_memory, stacked_hyperparams
 from ddpg_jax.ondevice.scan import Carry, make_runner, runs_sharding, seed_keys, segments
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.resources import available_memory
@@ -159,7 +160,7 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
       TrainingInterrupted: SIGINT/SIGTERM; checkpoints of the last segment were written.
       TrainingDiverged: a run's loss, Q or action became non-finite.
     """
-    base = check_batch(configs)
+    base = check_same_structure(configs)
     runner = make_runner(base)  # checks env_id
     check_memory(base, len(configs), runner.env.obs_dim, runner.env.act_dim, available_memory())
     root = Path(root)

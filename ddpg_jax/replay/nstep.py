@@ -29,15 +29,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ddpg_jax.replay.base import Batch, Transition
 from ddpg_jax.replay.ring import RingState
-
-
-def discount_powers(gamma: float, n_step: int) -> np.ndarray:
-    """``[γ^0, γ^1, ..., γ^n]`` in float64 (cast once to the data's dtype where used)."""
-    return np.asarray([gamma**k for k in range(n_step + 1)], np.float64)
+from ddpg_jax.replay_settings import discount_powers  # noqa: F401 (nstep.discount_powers)
 
 
 def num_incomplete(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int):

@@ -24,8 +24,8 @@ import numpy as np
 from ddpg_jax.atomic import atomic_open, write_atomic
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import first_step_at_or_above, iqm, iqm_curve_band
+from ddpg_jax.sweep.layout import run_dir
 from ddpg_jax.sweep.storage import default_url, open_storage
-from ddpg_jax.sweep.worker import trial_dir
 
 BEST_CURVES = 3
 
@@ -53,7 +53,7 @@ def _curves(sweep_dir: Path, number: int, seeds: list[int]):
     """The evaluation curves of one trial's runs that are here: steps, [runs, points]."""
     steps, rows = None, []
     for seed in seeds:
-        run = trial_dir(sweep_dir, number) / f"seed{seed}"
+        run = run_dir(sweep_dir, number, seed)
         if not (run / "metrics.jsonl").exists():
             continue
         evals = [r for r in read_metrics(run) if r["kind"] == "eval"]
@@ -81,7 +81,7 @@ def _median_to_200(sweep_dir: Path, trial) -> str:
     steps = []
     seeds = trial.user_attrs.get("seeds", [])
     for seed in seeds:
-        run = trial_dir(sweep_dir, trial.number) / f"seed{seed}"
+        run = run_dir(sweep_dir, trial.number, seed)
         if not (run / "metrics.jsonl").exists():
             return ""
         evals = [r for r in read_metrics(run) if r["kind"] == "eval"]
@@ -237,7 +237,7 @@ def _runs_table(sweep_dir: Path, trial, figure: Path) -> list[str]:
     rows = ["| seed | final return | best evaluation | steps to -200 |", "|---:|---:|---:|---:|"]
     finals, reached = [], []
     for seed, final in zip(trial.user_attrs.get("seeds", []), trial.user_attrs.get("per_seed", []), strict=False):
-        run = trial_dir(sweep_dir, trial.number) / f"seed{seed}"
+        run = run_dir(sweep_dir, trial.number, seed)
         best, to200 = "", ""
         if (run / "metrics.jsonl").exists():
             evals = [r for r in read_metrics(run) if r["kind"] == "eval"]

@@ -39,7 +39,7 @@ from typing import Any
 
 from ddpg_jax.config import Config
 from ddpg_jax.errors import SweepFileError  # noqa: F401 (importable from here too)
-from ddpg_jax.ondevice.batch import parse_seeds
+from ddpg_jax.seed_ranges import parse_seeds
 
 SAMPLERS = ("grid", "random", "tpe")
 METRICS = ("final_return", "auc")

@@ -31,25 +31,22 @@ import numpy as np
 from ddpg_jax.atomic import write_atomic
 from ddpg_jax.config import Config
 from ddpg_jax.console import TrainingInterrupted
+from ddpg_jax.hyperparams import structure_of
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import bootstrap_ci
+from ddpg_jax.sweep.layout import TRIAL_SUMMARY, TRIALS_DIR, run_dir, run_name, trial_dir
 from ddpg_jax.sweep.spec import SweepSpec
 from ddpg_jax.sweep.storage import Claims, open_storage, redact
 from ddpg_jax.sweep.study import open_study, suggest
 
-TRIALS_DIR = "trials"
 BASELINE_TRIAL = -1  # the claim of the host-loop baseline, taken by one worker
 POLL_SECONDS = 5.0
-
-
-def trial_dir(sweep_dir: Path, number: int) -> Path:
-    return Path(sweep_dir) / TRIALS_DIR / f"trial-{number:04d}"
 
 
 def _write_summary(sweep_dir: Path, summary: dict[str, Any]) -> None:
     directory = trial_dir(sweep_dir, summary["number"])
     directory.mkdir(parents=True, exist_ok=True)  # a trial that failed early has none yet
-    write_atomic(directory / "trial.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    write_atomic(directory / TRIAL_SUMMARY, json.dumps(summary, indent=2, allow_nan=False) + "\n")
 
 
 class Worker:
@@ -106,15 +103,12 @@ class Worker:
     def groups(self, trials) -> list[list[tuple[Any, dict]]]:
         """The claimed trials with their parameters, grouped by the fields one on-device
         batch must share (everything but the seed and the float hyperparameters)."""
-        from ddpg_jax.ondevice.batch import HYPER_FIELDS
-
         by_key: dict[str, list] = {}
         for trial in trials:
             params = {p.name: suggest(trial, p) for p in self.spec.space}
             trial.set_user_attr("seeds", list(self.spec.seeds))
-            config = self.spec.config(params, self.spec.seeds[0]).to_dict()
-            key = json.dumps({k: v for k, v in config.items() if k not in ("seed", *HYPER_FIELDS)},
-                             sort_keys=True)
+            config = self.spec.config(params, self.spec.seeds[0])
+            key = json.dumps(structure_of(config), sort_keys=True)
             by_key.setdefault(key, []).append((trial, params))
         return list(by_key.values())
 
@@ -142,7 +136,7 @@ class Worker:
         for trial, params in group:
             for seed in spec.seeds:
                 configs.append(spec.config(params, seed))
-                names.append(f"trial-{trial.number:04d}/seed{seed}")
+                names.append(run_name(trial.number, seed))
         root = self.sweep_dir / TRIALS_DIR
         loop = spec.loop if spec.loop != "auto" else "device" if _on_device(configs[0]) else "host"
         self.log(f"training trials {', '.join(str(t.number) for t, _ in group)} "
@@ -168,7 +162,7 @@ class Worker:
             values = []
             for seed in spec.seeds:
                 result = next(per_run)
-                values.append(_metric(spec.metric, result, root / f"trial-{trial.number:04d}/seed{seed}"))
+                values.append(_metric(spec.metric, result, root / run_name(trial.number, seed)))
             self.tell(trial, params, values, batch)
 
     def tell(self, trial, params: dict, values: list[float], batch: dict) -> None:
@@ -226,7 +220,7 @@ class Worker:
             return
         first = min(done, key=lambda t: t.number)
         root = self.sweep_dir / "host_baseline"
-        configs = [trial_dir(self.sweep_dir, first.number) / f"seed{s}" / "config.json"
+        configs = [run_dir(self.sweep_dir, first.number, s) / "config.json"
                    for s in self.spec.seeds]
         configs = (configs * n)[:n]
         parallel = max(1, min(n, os.cpu_count() or 1))

@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 from ddpg_jax.config import Config
-from ddpg_jax.ondevice.batch import parse_seeds
 from ddpg_jax.ondevice.driver import train_runs
+from ddpg_jax.seed_ranges import parse_seeds
 
 HERE = Path(__file__).parent
 RUNS = HERE / "runs"

@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from ddpg_jax.config import Config
-from ddpg_jax.ondevice.batch import combinations, parse_seeds
+from ddpg_jax.ondevice.batch import combinations
 from ddpg_jax.ondevice.driver import train_runs
 from ddpg_jax.runlog import read_metrics
+from ddpg_jax.seed_ranges import parse_seeds
 from ddpg_jax.stats import first_step_at_or_above
 
 HERE = Path(__file__).parent

@@ -1,0 +1,34 @@
+"""The format of pixel observations and the ids of pixel environments (``envs.pixels``
+builds them), in a module that imports nothing of the package, nor gymnasium: ``Config``
+names a run's Gymnasium id and ``agent`` sizes its encoder from it.
+
+An observation is the last ``FRAMES`` rendered frames, grayscale, ``SIZE`` x ``SIZE``,
+flattened: ``[SIZE * SIZE * FRAMES]``.
+"""
+
+from __future__ import annotations
+
+SIZE = 84
+FRAMES = 3
+NAMESPACE = "ddpg_jax"
+_SUFFIX = "-pixels"
+
+
+def pixels_id(env_id: str) -> str:
+    """The Gymnasium id of ``env_id`` seen through its frames (``Name-vN`` -> ``ddpg_jax/Name-pixels-vN``)."""
+    name, sep, version = env_id.rpartition("-v")
+    if not sep or not version.isdigit():
+        name, version = env_id, ""
+    return f"{NAMESPACE}/{name}{_SUFFIX}" + (f"-v{version}" if version else "")
+
+
+def base_id(env_id: str) -> str | None:
+    """The environment behind a ``pixels_id`` (None for any other id)."""
+    if not env_id.startswith(NAMESPACE + "/"):
+        return None
+    name, sep, version = env_id.removeprefix(NAMESPACE + "/").rpartition("-v")
+    if not sep or not version.isdigit():
+        name, version = env_id.removeprefix(NAMESPACE + "/"), ""
+    if not name.endswith(_SUFFIX):
+        return None
+    return name.removesuffix(_SUFFIX) + (f"-v{version}" if version else "")
