@@ -23,10 +23,13 @@ NOISE_NOTE = ("Training returns include the exploration noise (and usually sit b
 
 
 def default_plot_path(run_dirs: Sequence[str | Path]) -> Path:
-    """Where ``ddpg-jax plot`` writes without ``--out``: ``RUN_DIR/rewards.png`` for one
-    run (the figure ``train`` writes), ``plot.png`` beside the first run for several."""
+    """Where ``ddpg-jax plot`` writes without ``--out``, outside the run directories (it
+    only reads them): ``RUN_DIR.png`` beside the run for one run, ``plot.png`` beside the
+    first run for several."""
     first = Path(run_dirs[0])
-    return first / "rewards.png" if len(run_dirs) == 1 else first.parent / "plot.png"
+    if first.name in ("", ".", ".."):
+        first = first.resolve()
+    return first.with_name(first.name + ".png") if len(run_dirs) == 1 else first.parent / "plot.png"
 
 
 def figure_title(run_dirs: Sequence[str | Path]) -> str:

@@ -1,6 +1,7 @@
 """The command line, run as a user runs it: in a subprocess."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -35,6 +36,7 @@ def test_train_evaluate_plot_smoke(trained, tmp_path):
     final = json.loads((run / "eval.json").read_text())
     assert {"mean_return", "std_return"} <= set(final)
     assert "final eval" in r.stdout
+    before = {p: p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file() and p.name != ".lock"}
 
     r = cli("evaluate", run, "--json")
     assert r.returncode == 0, r.stderr
@@ -51,11 +53,13 @@ def test_train_evaluate_plot_smoke(trained, tmp_path):
     r = cli("plot", run, run, "--out", tmp_path / "curves.png")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "curves.png").stat().st_size > 10_000
-    # Without --out: next to the run for one run, beside the runs for several.
-    (run / "rewards.png").unlink()
-    assert cli("plot", run).returncode == 0 and (run / "rewards.png").stat().st_size > 10_000
+    # Without --out: beside the run for one run, beside the runs for several; evaluate
+    # and plot leave the run directory as it was.
+    assert cli("plot", run).returncode == 0 and (run.parent / "run.png").stat().st_size > 10_000
     assert cli("plot", run, run).returncode == 0 and (run.parent / "plot.png").exists()
-    assert "(default: 10)" in " ".join(cli("plot", "--help").stdout.split())
+    assert {p: p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file() and p.name != ".lock"} == before
+    plot_help = " ".join(cli("plot", "--help").stdout.split())
+    assert "(default: 10)" in plot_help and "only reads the run directories" in plot_help
 
 
 @pytest.mark.parametrize(
@@ -136,3 +140,62 @@ def test_training_imports_neither_matplotlib_nor_torch_up_front():
             "print([m for m in ('matplotlib', 'torch') if m in sys.modules])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_train_help_declares_every_option_with_its_default():
+    from ddpg_jax.config import Config
+
+    wide = dict(os.environ, COLUMNS="2000")  # help lines unwrapped
+    r = subprocess.run([sys.executable, "-m", "ddpg_jax.cli", "train", "--help"], env=wide,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())
+    options = [line.split()[0].rstrip(",") for line in r.stdout.splitlines()
+               if line.startswith("  --")]
+    for name in Config.__dataclass_fields__:
+        assert "--" + name.replace("_", "-") in options, name
+    for option in ("--on-device", "--seeds", "--config", "--run-dir", "--resume", "--progress",
+                   "--overwrite", "--track", "--print-config", "--compile-cache"):
+        assert option in options, option
+    assert text.count("(default: ") >= len(options) - 1  # -h, --help has none
+    assert "(default: runs/ENV_ID-seedSEED; with --on-device, runs/ondevice-ENV_ID" in text
+    # One declared command line: --on-device --help is the same help, its rules included.
+    same = subprocess.run([sys.executable, "-m", "ddpg_jax.cli", "train", "--on-device", "--help"],
+                          env=wide, capture_output=True, text=True, timeout=120)
+    assert same.stdout == r.stdout
+    assert "With --on-device: continue the batch in DIR; only --total-steps, --no-progress" in text
+
+
+def test_train_refuses_what_it_cannot_do_in_one_line(tmp_path, capsys):
+    from ddpg_jax.cli import main
+
+    cases = [
+        (["--on-device", "--seeds", "0-"], "seeds='0-' has the open range '0-'"),
+        (["--on-device", "--seeds", ""], "seeds='' is empty"),
+        (["--on-device", "--seeds", "0,0"], "seeds='0,0' names seed 0 twice"),
+        (["--on-device", "--actor-lr", "1e-4,1e-4"], "actor_lr='1e-4,1e-4' gives a value twice"),
+        (["--on-device", "--actor-lr", "1e-4,0.0001"], "gives a value twice"),
+        (["--seeds", "0-3"], "seeds='0-3' needs --on-device"),
+        (["--actor-lr", "1e-4,3e-4"], "actor_lr=0.0001,0.0003 is a list; allowed: one number"),
+        (["--on-device", "--resume", str(tmp_path / "runs"), "--tau", "0.1"],
+         "--tau cannot change; allowed with it: --total-steps, --no-progress, --compile-cache"),
+        (["--on-device", "--track", "tensorboard"], "--track is the host loop's"),
+        (["--total", "5"], "unrecognized arguments: --total 5"),
+    ]
+    for argv, says in cases:
+        rc = main(["train", "--run-dir", str(tmp_path / "runs"), *argv])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and says in err[0], (argv, err)
+        assert not (tmp_path / "runs").exists()
+
+
+def test_on_device_resume_takes_the_options_its_message_allows(tmp_path, capsys):
+    """Each option the refusal names as allowed gets past the check (to the missing
+    manifest of this empty directory)."""
+    from ddpg_jax.cli import main
+
+    for extra in (["--no-progress"], ["--total-steps", "600"], ["--compile-cache", "off"],
+                  ["--no-progress", "--total-steps", "600", "--run-dir", str(tmp_path)]):
+        assert main(["train", "--on-device", "--resume", str(tmp_path), *extra]) == 2
+        err = capsys.readouterr().err
+        assert "holds no readable ondevice.json" in err and "cannot change" not in err, (extra, err)

@@ -218,3 +218,25 @@ def test_priority_bounds(tmp_path, capsys, field, value):
     line = _one_line(capsys, "train")
     assert f"{field}=" in line and "allowed" in line
     assert not (tmp_path / "r").exists()
+
+
+def test_plot_without_out_writes_beside_the_run(run, capsys):
+    before = _files(run)
+    assert main(["plot", str(run)]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {run.parent / 'run.png'}"
+    assert (run.parent / "run.png").stat().st_size > 1000
+    assert _files(run) == before  # the run's own rewards.png untouched
+
+
+def test_evaluate_run_is_the_library_call_behind_evaluate(run, capsys):
+    from ddpg_jax.evaluate_run import evaluate_run
+
+    before = _files(run)
+    result = evaluate_run(run, episodes=2, eval_seed=7, progress=False)
+    assert (result["env_id"], result["step"], result["episodes"], result["eval_seed"]) == ("Pendulum-v1", 400, 2, 7)
+    assert result["checkpoint"].endswith("step-0000000400.npz") and len(result["returns"]) == 2
+    assert main(["evaluate", str(run), "--json", "--episodes", "2", "--eval-seed", "7"]) == 0
+    assert json.loads(capsys.readouterr().out) == result
+    with pytest.raises(ValueError, match=r"episodes=0 is invalid"):
+        evaluate_run(run, episodes=0)
+    assert _files(run) == before

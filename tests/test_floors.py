@@ -164,3 +164,23 @@ def test_annotation_only_imports_make_no_arrow():
     text = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from ddpg_jax.agent import Agent\n"
     sources["ddpg_jax.config"] = (sources["ddpg_jax.config"][0] + "\n" + text, False)
     assert upward_imports(sources, FLOORS, _lazy_exports()) == []
+
+
+def test_every_exception_is_defined_in_errors():
+    """One module of exceptions (errors, floor 1); the old homes re-export them."""
+    import ddpg_jax.checkpoint
+    import ddpg_jax.console
+    import ddpg_jax.errors
+    import ddpg_jax.rundir
+
+    defined = []
+    for module, (text, _) in _package_sources().items():
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ClassDef) and any(
+                    getattr(b, "id", getattr(b, "attr", "")).endswith(("Error", "Exception"))
+                    for b in node.bases):
+                defined.append(f"{module}.{node.name}")
+    assert all(name.startswith("ddpg_jax.errors.") for name in defined), defined
+    assert ddpg_jax.console.TrainingDiverged is ddpg_jax.errors.TrainingDiverged
+    assert ddpg_jax.checkpoint.CheckpointError is ddpg_jax.errors.CheckpointError
+    assert ddpg_jax.rundir.RunDirBusy is ddpg_jax.errors.RunDirBusy

@@ -18,5 +18,5 @@ def test_title_names_the_environments_and_default_path(tmp_path):
     assert figure_title(runs[:1]) == "DDPG on Pendulum-v1 (1 run)"
     assert figure_title(runs) == "DDPG on Pendulum-v1, MountainCarContinuous-v0 (3 runs)"
     assert figure_title([tmp_path / "missing"]) == "DDPG on unknown environment (1 run)"
-    assert default_plot_path(runs[:1]) == tmp_path / "a" / "rewards.png"
+    assert default_plot_path(runs[:1]) == tmp_path / "a.png"  # beside the run: plot only reads it
     assert default_plot_path(runs) == tmp_path / "plot.png"

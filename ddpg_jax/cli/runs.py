@@ -5,16 +5,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from ddpg_jax import compile_cache
 from ddpg_jax.cli.args import COMMANDS, _Parser
-from ddpg_jax.config import MAX_EVAL_EPISODES, UINT32_MAX, Config
+from ddpg_jax.config import Config
 
 
 def _evaluate(argv: list[str]) -> int:
-    parser = _Parser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"])
+    parser = _Parser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"] + "; it only reads the run directory")
     parser.add_argument("run_dir", type=Path, help="a run directory written by `ddpg-jax train`")
     parser.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
     parser.add_argument("--eval-seed", type=int, default=None, help="episode i starts from reset(seed=S+i) (default: the run's eval_seed)")
@@ -23,77 +22,31 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
     parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
     args = parser.parse_args(argv)
-    _check_range("episodes", args.episodes, 1, MAX_EVAL_EPISODES)
-    _check_range("eval_seed", args.eval_seed, 0, UINT32_MAX)
-    if args.video:
-        _check_video(args.video)
-
-    import jax
-
-    from ddpg_jax.checkpoint import checkpoint_path
-    from ddpg_jax.console import Progress
-    from ddpg_jax.envs import make_env
-    from ddpg_jax.evaluation import evaluate, render_video
-    from ddpg_jax.resources import check_eval_resources
-    from ddpg_jax.resume import load_run
-    from ddpg_jax.rundir import CHECKPOINT_DIR
+    from ddpg_jax.evaluate_run import evaluate_run
 
     compile_cache.enable(args.compile_cache)
-    config, ts, state = load_run(args.run_dir, args.checkpoint)
-    step = int(state.env_steps)
-    checkpoint = args.checkpoint or checkpoint_path(args.run_dir / CHECKPOINT_DIR, step)
-    act = jax.jit(ts.agent.act)
-
-    def policy(obs):
-        return act(ts.agent.policy_of(state.agent), obs)
-
-    episodes = args.episodes or config.eval_episodes
-    seed = config.eval_seed if args.eval_seed is None else args.eval_seed
-    env, spec = make_env(config.gym_id)
-    env.close()
-    check_eval_resources(episodes, spec)
-    limit = env.spec.max_episode_steps if env.spec else None
-    bar = Progress(episodes * limit if limit else None, sys.stderr.isatty(), label="evaluate",
-                   fields=())
-    try:
-        metrics = evaluate(policy, config.gym_id, episodes, seed, progress=bar.update)
-    finally:
-        bar.stop()
-    result = {"checkpoint": str(checkpoint), "step": step, **metrics}
-    if args.video:
-        result["video"] = str(render_video(policy, config.gym_id, args.video, seed=seed))
+    result = evaluate_run(args.run_dir, checkpoint=args.checkpoint, episodes=args.episodes,
+                          eval_seed=args.eval_seed, video=args.video)
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
-    else:
-        print(f"{config.env_id}: checkpoint {checkpoint} (step {step}), {episodes} episodes "
-              f"from seed {seed}")
-        for key, value in result.items():
-            if isinstance(value, float):
-                print(f"  {key:<24} {value:10.3f}")
-        if args.video:
-            print(f"  {'video':<24} {result['video']}")
+        return 0
+    print(f"{result['env_id']}: checkpoint {result['checkpoint']} (step {result['step']}), "
+          f"{result['episodes']} episodes from seed {result['eval_seed']}")
+    for key, value in result.items():
+        if isinstance(value, float):
+            print(f"  {key:<24} {value:10.3f}")
+    if args.video:
+        print(f"  {'video':<24} {result['video']}")
     return 0
-
-
-def _check_range(name: str, value: int | None, low: int, high: int) -> None:
-    if value is not None and not low <= value <= high:
-        raise ValueError(f"{name}={value!r} is invalid; allowed: an integer in [{low}, {high}]")
-
-
-def _check_video(path: Path) -> None:
-    """The video's suffix and that its file can be written, before the evaluation runs."""
-    from ddpg_jax.atomic import check_writable
-
-    if path.suffix.lower() not in (".gif", ".mp4"):
-        raise ValueError(f"video={str(path)!r} has suffix {path.suffix!r}; allowed: '.gif' or '.mp4'")
-    check_writable(path)
 
 
 def _plot(argv: list[str]) -> int:
     parser = _Parser(prog="ddpg-jax plot", description=COMMANDS["plot"])
     parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
-    parser.add_argument("--out", type=Path, default=None, help="the PNG to write (default: RUN_DIR/rewards.png for one run, "
-                        "plot.png beside the first run for several, e.g. runs/plot.png)")
+    parser.add_argument("--out", type=Path, default=None, help=(
+        "the figure to write (.png, .pdf, .svg, ...); plot only reads the run directories "
+        "(default: beside them: RUN_DIR.png for one run, e.g. runs/Pendulum-v1-seed0.png, "
+        "plot.png beside the first run for several, e.g. runs/plot.png)"))
     parser.add_argument("--window", type=int, default=10, help="moving-average window in episodes (default: 10)")
     args = parser.parse_args(argv)
     if args.window < 1:

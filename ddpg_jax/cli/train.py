@@ -5,123 +5,156 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from ddpg_jax import compile_cache
-from ddpg_jax.cli.args import TrainArgs, _parse
+from ddpg_jax.cli.args import COMMANDS, _Parser, add_config_flags, config_changes, flag
+from ddpg_jax.cli.values import parse_seeds
 from ddpg_jax.config import Config
+
+# What --on-device --resume may change: the rest of each run's config is its checkpoint's.
+DEVICE_RESUME_FIELDS = ("total_steps",)
+DEVICE_RESUME_OPTIONS = ("--no-progress", "--compile-cache")
+
+
+def train_parser() -> argparse.ArgumentParser:
+    """Every option of ``train``, the host loop's and the device loop's."""
+    parser = _Parser(prog="ddpg-jax train", description=(
+        COMMANDS["train"] + " (config.json, metrics.jsonl, episodes.csv, checkpoints/, eval.json, "
+        "rewards.png, timing.json). With --on-device, one directory per run under --run-dir."))
+    parser.add_argument("--config", type=Path, default=None, metavar="FILE", help=(
+        "TOML file of config fields (field = value), or a run's config.json; flags given on "
+        "the command line override it (default: the defaults below)"))
+    parser.add_argument("--run-dir", type=Path, default=None, metavar="DIR", help=(
+        "where to write the run (default: runs/ENV_ID-seedSEED; with --on-device, "
+        "runs/ondevice-ENV_ID, holding a directory per run)"))
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier run's files in --run-dir (default: off)")
+    parser.add_argument("--resume", type=Path, default=None, metavar="DIR", help=(
+        "continue the run in DIR from its newest checkpoint, with its config; only "
+        "--total-steps, --checkpoint-every and --keep-checkpoints may change. With --on-device: "
+        f"continue the batch in DIR; only {', '.join(map(flag, DEVICE_RESUME_FIELDS))}, "
+        f"{', '.join(DEVICE_RESUME_OPTIONS)} may be given"))
+    parser.add_argument("--on-device", action="store_true", help=(
+        "train every combination of --seeds and the float fields' value lists (e.g. "
+        "--actor-lr 1e-4,3e-4) in one compiled call of the on-device loop (Pendulum-v1 only) (default: off: the host loop)"))
+    parser.add_argument("--seeds", default=None, metavar="LIST", help=(
+        "with --on-device: the runs' seeds, e.g. 0-7, 0,3,5 or 0-3,8, each once (default: --seed)"))
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
+                        help="show a progress bar when stderr is a terminal (default: True)")
+    parser.add_argument("--track", choices=["tensorboard"], default=None, help=(
+        "host loop: also write the records of metrics.jsonl as TensorBoard event files, to "
+        "RUN_DIR/tensorboard (view: tensorboard --logdir runs) (default: None)"))
+    parser.add_argument("--print-config", action="store_true", help=(
+        "print the effective config (the file and every flag applied) as TOML, and exit "
+        "without training (default: off)"))
+    parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help=(
+        "JAX's persistent compilation cache, so a second run of the same shapes skips "
+        "compiling; off turns it off (default: $DDPG_JAX_CACHE_DIR, else "
+        "~/.cache/ddpg_jax/jax-compilation-cache)"))
+    add_config_flags(parser)
+    return parser
 
 
 def _train(argv: list[str]) -> int:
-    if "--on-device" in argv:
-        return _train_on_device([a for a in argv if a != "--on-device"])
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--config", type=Path, default=None)
-    pre.add_argument("--resume", type=Path, default=None)
-    known, _ = pre.parse_known_args(argv)
-    if known.resume and known.config:
+    args = train_parser().parse_args(argv)
+    changes = config_changes(args)
+    if args.resume and args.config:
         raise ValueError("--resume continues a run with its own config; allowed: no --config")
-    if known.resume:
+    if args.resume and args.run_dir is not None and args.run_dir.resolve() != args.resume.resolve():
+        raise ValueError(f"run_dir={str(args.run_dir)!r} differs from resume={str(args.resume)!r}; "
+                         "allowed: --resume DIR alone (it continues in place)")
+    if args.on_device:
+        return _train_on_device(args, changes)
+    if args.seeds is not None:
+        raise ValueError(f"seeds={args.seeds!r} needs --on-device; allowed: --seed N for one run")
+    for name, value in changes.items():
+        if isinstance(value, list):
+            if len(value) > 1:
+                raise ValueError(f"{name}={','.join(map(repr, value))} is a list; allowed: one "
+                                 "number (value lists need --on-device)")
+            changes[name] = value[0]
+    if args.resume:
         from ddpg_jax.resume import resume_config
 
-        base = resume_config(known.resume)
+        base = resume_config(args.resume)
     else:
-        base = Config.from_file(known.config) if known.config else Config()
-    args = _parse(
-        TrainArgs, argv, TrainArgs(cfg=base, config=known.config, resume=known.resume),
-        "ddpg-jax train",
-    )
-    run_dir = args.run_dir
-    if args.resume:
-        if run_dir is not None and Path(run_dir).resolve() != Path(args.resume).resolve():
-            raise ValueError(
-                f"run_dir={str(run_dir)!r} differs from resume={str(args.resume)!r}; "
-                "allowed: --resume DIR alone (it continues in place)"
-            )
-        run_dir = args.resume
+        base = Config.from_file(args.config) if args.config else Config()
+    config = base.replace(**changes)
     if args.print_config:
-        print(args.cfg.to_toml(), end="")
+        print(config.to_toml(), end="")
         return 0
     compile_cache.enable(args.compile_cache)
-    from ddpg_jax.loop import (  # after parsing: jax is slow to import
-        TrainingDiverged,
-        TrainingInterrupted,
-        train,
-    )
+    return _run_host(config, args.resume or args.run_dir, args)
+
+
+def _run_host(config: Config, run_dir: Path | None, args: argparse.Namespace) -> int:
+    from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
+    from ddpg_jax.loop import train  # after parsing: jax is slow to import
     from ddpg_jax.rundir import default_run_dir
 
     try:
-        result = train(
-            args.cfg, run_dir, overwrite=args.overwrite, resume=args.resume is not None,
-            progress=None if args.progress else False, track=args.track,
-        )
+        result = train(config, run_dir, overwrite=args.overwrite, resume=args.resume is not None,
+                       progress=None if args.progress else False, track=args.track)
     except TrainingInterrupted as e:
         print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --resume "
               f"{e.run_dir}", file=sys.stderr)
         return e.exit_code
     except (KeyboardInterrupt, SystemExit) as e:  # a second signal: stopped at once
-        print(f"ddpg-jax train: {_stopped_at_once(run_dir or default_run_dir(args.cfg))}",
+        print(f"ddpg-jax train: {_stopped_at_once(run_dir or default_run_dir(config))}",
               file=sys.stderr)
         return 130 if isinstance(e, KeyboardInterrupt) else e.code
     except TrainingDiverged as e:
         print(f"ddpg-jax train: error: {e}", file=sys.stderr)
         return 1
     rate = result["steps_per_second"]
-    print(
-        f"final eval: {result['mean_return']:.1f} ± {result['std_return']:.1f} over "
-        f"{args.cfg.eval_episodes} episodes; "
-        f"{'n/a' if rate is None else format(rate, '.0f')} env steps/s; wrote {result['run_dir']}"
-    )
+    print(f"final eval: {result['mean_return']:.1f} ± {result['std_return']:.1f} over "
+          f"{config.eval_episodes} episodes; "
+          f"{'n/a' if rate is None else format(rate, '.0f')} env steps/s; wrote {result['run_dir']}")
     return 0
 
 
-def _train_on_device(argv: list[str]) -> int:
-    """``train --on-device``: all combinations of ``--seeds`` and the comma-separated values
-    of the float hyperparameters in one compiled call, one run directory each."""
-    from ddpg_jax.cli.values import parse_seeds, parse_values
-    from ddpg_jax.ondevice.batch import HYPER_FIELDS, combinations
-
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--seeds", default=None)
-    pre.add_argument("--config", type=Path, default=None)
-    pre.add_argument("--resume", type=Path, default=None)
-    pre.add_argument("--total-steps", type=int, default=None)
-    for name in HYPER_FIELDS:
-        pre.add_argument("--" + name.replace("_", "-"), dest=name, default=None)
-    known, rest = pre.parse_known_args(argv)
-    if "-h" in rest or "--help" in rest:
-        print("on-device flags: --seeds 0-7 (ranges and lists: 0-3,8); a comma-separated list "
-              f"for any of --{', --'.join(n.replace('_', '-') for n in HYPER_FIELDS)} (every "
-              "combination, each with every seed, in one call); --resume ROOT [--total-steps N] "
-              "continues a batch; --run-dir ROOT (default runs/ondevice-ENV_ID). Only "
-              "Pendulum-v1. Config flags:\n")
-    if known.resume:
-        if rest or known.seeds or known.config or any(getattr(known, n) for n in HYPER_FIELDS):
-            raise ValueError("--on-device --resume continues a batch with its own configs; "
-                             "allowed: --total-steps and --no-progress only")
+def _device_runs(args: argparse.Namespace, changes: dict[str, Any]) -> tuple[list[Config], list[str], Path]:
+    """``--on-device``: the batch's configs, run names and root directory."""
+    if args.resume:
+        given = [flag(n) for n in changes if n not in DEVICE_RESUME_FIELDS]
+        given += [f for f, on in (("--seeds", args.seeds is not None), ("--overwrite", args.overwrite)) if on]
+        if given:
+            raise ValueError(
+                f"--on-device --resume continues a batch with its own configs; {', '.join(given)} "
+                f"cannot change; allowed with it: {', '.join(map(flag, DEVICE_RESUME_FIELDS))}, "
+                f"{', '.join(DEVICE_RESUME_OPTIONS)}")
         from ddpg_jax.ondevice.driver import resume_batch
 
-        configs, names = resume_batch(known.resume, known.total_steps)
-        root, progress, overwrite = known.resume, True, False
-    else:
-        values = {n: parse_values(n, getattr(known, n)) for n in HYPER_FIELDS if getattr(known, n)}
-        firsts = [x for n, v in values.items() for x in ("--" + n.replace("_", "-"), repr(v[0]))]
-        steps = ["--total-steps", str(known.total_steps)] if known.total_steps is not None else []
-        default = Config.from_file(known.config) if known.config else Config()
-        args = _parse(TrainArgs, rest + firsts + steps, TrainArgs(cfg=default),
-                      "ddpg-jax train --on-device")
-        base = args.cfg
-        seeds = parse_seeds(known.seeds) if known.seeds else [base.seed]
-        configs, names = combinations(base, seeds, values)
-        root = args.run_dir or Path("runs") / f"ondevice-{base.env_id}"
-        progress, overwrite = args.progress, args.overwrite
-        compile_cache.enable(args.compile_cache)
-    progress = progress and "--no-progress" not in argv
-    from ddpg_jax.console import TrainingDiverged, TrainingInterrupted
+        configs, names = resume_batch(args.resume, changes.get("total_steps"))
+        return configs, names, args.resume
+    from ddpg_jax.ondevice.batch import combinations
+
+    values = {n: v for n, v in changes.items() if isinstance(v, list)}
+    fixed = {n: v for n, v in changes.items() if not isinstance(v, list)}
+    if args.seeds is not None and "seed" in fixed:
+        raise ValueError("seed and seeds are both given; allowed: --seeds LIST, or --seed N for one run")
+    base = Config.from_file(args.config) if args.config else Config()
+    base = base.replace(**fixed, **{n: v[0] for n, v in values.items()})
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
+    configs, names = combinations(base, seeds, values)
+    return configs, names, args.run_dir or Path("runs") / f"ondevice-{base.env_id}"
+
+
+def _train_on_device(args: argparse.Namespace, changes: dict[str, Any]) -> int:
+    """``train --on-device``: all combinations of ``--seeds`` and the comma-separated values
+    of the float hyperparameters in one compiled call, one run directory each."""
+    for option, on in (("--track", args.track), ("--print-config", args.print_config)):
+        if on:
+            raise ValueError(f"{option} is the host loop's; allowed: {option} without --on-device")
+    configs, names, root = _device_runs(args, changes)
+    compile_cache.enable(args.compile_cache)
+    from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
     from ddpg_jax.ondevice.driver import train_runs
 
     try:
-        results = train_runs(configs, root, names, overwrite=overwrite, resume=known.resume is not None,
-                             progress=None if progress else False)
+        results = train_runs(configs, root, names, overwrite=args.overwrite,
+                             resume=args.resume is not None,
+                             progress=None if args.progress else False)
     except TrainingInterrupted as e:
         print(f"ddpg-jax train: interrupted: {e}; continue with: ddpg-jax train --on-device "
               f"--resume {root}", file=sys.stderr)
@@ -150,5 +183,3 @@ def _stopped_at_once(run_dir: Path) -> str:
         return "interrupted at once (a second signal); no checkpoint was written"
     return (f"interrupted at once (a second signal); the newest checkpoint is {found[-1][1].name} "
             f"(step {found[-1][0]}); continue with: ddpg-jax train --resume {run_dir}")
-
-
