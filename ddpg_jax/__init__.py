@@ -8,7 +8,8 @@ line stay fast; jax loads with the first name that needs it)::
 - configuration: ``Config``;
 - running: ``train`` (the host loop over a Gymnasium environment, writing a run
   directory), ``load_run`` (a run's config, train step and checkpointed state),
-  ``evaluate`` (deterministic episodes of a policy), ``render_video``, ``plot_runs``;
+  ``evaluate`` (deterministic episodes of a policy), ``evaluate_run`` (a run directory's
+  checkpoint, as ``ddpg-jax evaluate``), ``render_video``, ``plot_runs``;
 - building blocks: ``make_agent``, ``make_buffer``, ``make_noise``, ``make_train_step``
   (the fused step from those parts), ``train_step_for`` (all four from a config),
   ``host_transition`` (an environment step as the step's numpy input), ``EnvTransition``,
@@ -22,10 +23,11 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "Config": "ddpg_jax.config",
     "train": "ddpg_jax.loop",
-    "TrainingDiverged": "ddpg_jax.console",
-    "TrainingInterrupted": "ddpg_jax.console",
+    "TrainingDiverged": "ddpg_jax.errors",
+    "TrainingInterrupted": "ddpg_jax.errors",
     "load_run": "ddpg_jax.resume",
     "evaluate": "ddpg_jax.evaluation",
+    "evaluate_run": "ddpg_jax.run_evaluation",
     "render_video": "ddpg_jax.evaluation",
     "plot_runs": "ddpg_jax.plotting",
     "make_agent": "ddpg_jax.agent",

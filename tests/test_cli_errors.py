@@ -229,7 +229,7 @@ def test_plot_without_out_writes_beside_the_run(run, capsys):
 
 
 def test_evaluate_run_is_the_library_call_behind_evaluate(run, capsys):
-    from ddpg_jax.evaluate_run import evaluate_run
+    from ddpg_jax.run_evaluation import evaluate_run
 
     before = _files(run)
     result = evaluate_run(run, episodes=2, eval_seed=7, progress=False)

@@ -37,7 +37,7 @@ FLOORS: dict[str, float] = {
     "resume": 3.5,
     # 4
     "loop": 4, "ondevice": 4, "parity": 4, "export": 4,
-    "evaluate_run": 4,  # placed: a run directory's evaluation, over resume and evaluation
+    "run_evaluation": 4,  # placed: a run directory's evaluation, over resume and evaluation
     # 5, 6
     "sweep": 5,
     "cli": 6,

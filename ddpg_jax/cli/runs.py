@@ -22,7 +22,7 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
     parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
     args = parser.parse_args(argv)
-    from ddpg_jax.evaluate_run import evaluate_run
+    from ddpg_jax.run_evaluation import evaluate_run
 
     compile_cache.enable(args.compile_cache)
     result = evaluate_run(args.run_dir, checkpoint=args.checkpoint, episodes=args.episodes,
