@@ -12,13 +12,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ddpg_jax.errors import WorkersFailed  # noqa: F401 (importable from here too)
 from ddpg_jax.sweep.spec import SweepSpec
 from ddpg_jax.sweep.storage import PASSWORD_ENV, without_password
-
-
-class WorkersFailed(RuntimeError):
-    """Other worker processes of this machine ended with an error (their trials were
-    finished by this one or are left to the next)."""
 
 
 def spawn_workers(n: int, spec: SweepSpec, sweep_dir: Path, url: str, name: str,

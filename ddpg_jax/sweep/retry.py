@@ -17,17 +17,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from ddpg_jax.sweep.storage import StorageError, redact, redact_text, where
+from ddpg_jax.errors import StorageUnavailable
+from ddpg_jax.sweep.storage import redact, redact_text, where
 
 RETRY_ENV = "DDPG_JAX_STORAGE_RETRY_SECONDS"
 RETRY_SECONDS = 300.0
 FIRST_PAUSE, LONGEST_PAUSE = 0.5, 10.0
-
-
-class StorageUnavailable(StorageError):
-    """The storage stayed unreachable for the whole retry window."""
-
-    exit_code = 1  # not a usage error: the same command works once the server is back
 
 
 def retry_seconds() -> float:

@@ -41,7 +41,8 @@ from pathlib import Path
 from typing import Any
 
 from ddpg_jax.config import UINT32_MAX, Config, read_capped
-from ddpg_jax.ondevice.batch import parse_seeds
+from ddpg_jax.errors import SweepFileError  # noqa: F401 (importable from here too)
+from ddpg_jax.seed_ranges import parse_seeds
 
 SAMPLERS = ("grid", "random", "tpe")
 METRICS = ("final_return", "auc")
@@ -67,10 +68,6 @@ MAX_BASELINE_RUNS = 1_000  # one process each
 # [sweep] key -> the largest value allowed.
 INT_CAPS = {"trials": MAX_TRIALS, "batch_trials": MAX_TRIALS, "sampler_seed": UINT32_MAX,
             "host_baseline_runs": MAX_BASELINE_RUNS}
-
-
-class SweepFileError(ValueError):
-    """A sweep file that cannot run: the file, the key and the reason."""
 
 
 @dataclasses.dataclass(frozen=True)

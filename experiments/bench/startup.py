@@ -62,7 +62,7 @@ def main() -> None:
                 f"{n} {seconds[n]['second'][-1]:.2f} s" for n in codes), flush=True)
     med = {n: {w: statistics.median(v) for w, v in s.items()} for n, s in seconds.items()}
     ratio = med["this"]["second"] / med["baseline"]["second"]
-    print(f"\n| checkout | first run, s (median, range) | second run, s (median, range) |")
+    print("\n| checkout | first run, s (median, range) | second run, s (median, range) |")
     print("| --- | ---: | ---: |")
     for n in codes:
         cells = [f"{med[n][w]:.2f} ({min(seconds[n][w]):.2f}-{max(seconds[n][w]):.2f})"
