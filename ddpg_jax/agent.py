@@ -41,6 +41,7 @@ from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.networks import Encoder, Networks, make_networks
 from ddpg_jax.optim import optimizer as make_optimizer
 from ddpg_jax.replay.base import Batch
+from ddpg_jax.schedules import linear_decay
 
 
 class BatchStats(NamedTuple):
@@ -336,8 +337,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         keys = update_keys(key) if draws else UpdateKeys(None, None, None, None)
         hyper = defaults if hyper is None else hyper
         if lr_decay:  # traced only when on: the default update is the same program
-            left = jnp.clip(1.0 - state.step.astype(dtype) / lr_decay, 0.0, 1.0)
-            factor = lr_final + (1.0 - lr_final) * left
+            factor = linear_decay(state.step, lr_decay, lr_final, dtype)
             hyper = hyper._replace(actor_lr=hyper.actor_lr * factor, critic_lr=hyper.critic_lr * factor)
         if weights is None:
             weights = jnp.ones_like(batch.reward)

@@ -26,6 +26,7 @@ from ddpg_jax.config import Config
 from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.noise import Noise, make_noise
 from ddpg_jax.replay import Buffer, BufferSample, Transition, make_buffer
+from ddpg_jax.schedules import linear_decay
 
 # What the step watches for non-finite values, in the order of ``TrainState.health``.
 HEALTH_FIELDS = ("critic_loss", "actor_loss", "q_mean", "action")
@@ -203,8 +204,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
         keys = act_keys(key)
         eps, noise_state = noise.sample(keys.noise, noise_state, hyper)
         if decay_steps:  # traced only when on: the default step is the same program
-            left = jnp.clip(1.0 - env_steps.astype(eps.dtype) / decay_steps, 0.0, 1.0)
-            eps = eps * (final_fraction + (1.0 - final_fraction) * left)
+            eps = eps * linear_decay(env_steps, decay_steps, final_fraction, eps.dtype)
         policy = jnp.clip(agent.act(policy_params, obs) + eps, -1.0, 1.0)
         uniform = jax.random.uniform(keys.uniform, policy.shape, policy.dtype, -1.0, 1.0)
         return jnp.where(env_steps < warmup_steps, uniform, policy), noise_state
