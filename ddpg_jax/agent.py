@@ -12,7 +12,9 @@ care how the transition was assembled.
 Switches of the config, all off by default, change the update where they are on
 (decided at trace time, so the default traces the plain DDPG ops): TD3's three changes
 (Fujimoto et al. 2018, arXiv:1802.09477) are ``twin_critics`` (two critics, each
-regressed on ``y = r + discount · min(Q1', Q2')``, the actor following critic 1),
+regressed on ``y = r + discount · min(Q1', Q2')``, the actor following critic 1; they are
+one stacked ensemble, ``networks.Ensemble``, their parameters on a leading axis and their
+passes vmapped over it, as rejax's),
 ``target_policy_noise`` (``μ'(s')`` smoothed by clipped Gaussian noise) and
 ``policy_delay`` (the actor's step and the soft target updates on every d-th update
 only); ``critic_dropout`` and ``critic_layer_norm`` change the critic (networks.py),
@@ -23,7 +25,7 @@ statistics, the critic's and actor's steps keep the running ones they produce
 the targets use the running ones: ``act(policy_of(state), obs)``. ``pixels`` puts a CNN
 encoder in front of both networks (networks.Encoder): it lives in the critic's
 parameters and learns from the critic's loss; the actor reads its features (the
-target actor the target critic's), and a second critic has an encoder of its own.
+target actor the target critic 1's), and a second critic has an encoder of its own.
 """
 
 from __future__ import annotations
@@ -38,28 +40,29 @@ import optax
 from ddpg_jax.config import Config
 from ddpg_jax.envs.pixels import FRAMES, SIZE
 from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
-from ddpg_jax.networks import Encoder, Networks, make_networks
+from ddpg_jax.networks import Encoder, Ensemble, Networks, make_networks
 from ddpg_jax.optim import optimizer as make_optimizer
 from ddpg_jax.replay.base import Batch
 from ddpg_jax.schedules import linear_decay
 
 
 class BatchStats(NamedTuple):
-    """The running batch-norm statistics of each network (``{"bnK": {"mean", "var"}}``);
-    the targets' follow the online ones by Polyak averaging, as their parameters do."""
+    """The running batch-norm statistics of each network (``{"bnK": {"mean", "var"}}``;
+    the critics' stacked as their parameters are); the targets' follow the online ones by
+    Polyak averaging, as their parameters do."""
 
     actor: Any
     critic: Any
     actor_target: Any
     critic_target: Any
-    critic2: Any = None
-    critic2_target: Any = None
 
 
 class AgentState(NamedTuple):
-    """Everything the update changes. The ``critic2_*`` parts exist with
-    ``twin_critics`` only, ``batch_stats`` with ``batch_norm`` only (None, an empty
-    pytree, otherwise: the plain state's leaves and key paths are unchanged)."""
+    """Everything the update changes. The ``critic_*`` parts are the critic ensemble's
+    (``networks.Ensemble``): with ``twin_critics`` every leaf has a leading ``[2]`` axis
+    (critic 1 at index 0), with one critic they are its own. ``batch_stats`` exists with
+    ``batch_norm`` only (None, an empty pytree, otherwise: the plain state's leaves and
+    key paths are unchanged)."""
 
     actor_params: Any
     critic_params: Any
@@ -68,9 +71,6 @@ class AgentState(NamedTuple):
     actor_opt: optax.OptState
     critic_opt: optax.OptState
     step: jax.Array  # int32 [], number of updates done
-    critic2_params: Any = None
-    critic2_target: Any = None
-    critic2_opt: optax.OptState | None = None
     batch_stats: BatchStats | None = None
 
 
@@ -98,18 +98,18 @@ class UpdateInfo(NamedTuple):
 
 class UpdateKeys(NamedTuple):
     """The subkeys of one update (drawn from only where a switch uses them):
-    ``target_noise`` smooths the target action, ``critic``/``critic2``/``actor`` key
-    the critic's dropout in each loss."""
+    ``target_noise`` smooths the target action; ``critics`` (critic 1's, critic 2's) and
+    ``actor`` key the critic's dropout in each loss."""
 
     target_noise: jax.Array
-    critic: jax.Array
-    critic2: jax.Array
+    critics: tuple[jax.Array, jax.Array]
     actor: jax.Array
 
 
 def update_keys(key: jax.Array) -> UpdateKeys:
     """Splits an update's key into its named subkeys."""
-    return UpdateKeys(*jax.random.split(key, 4))
+    keys = jax.random.split(key, 4)
+    return UpdateKeys(keys[0], (keys[1], keys[2]), keys[3])
 
 
 def target_noise_normal(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
@@ -129,7 +129,8 @@ class Agent(NamedTuple):
     ``policy = policy_of(state)`` (the actor's parameters, or a ``Policy`` with its batch
     norms' running statistics); ``update(key, state, batch, weights) -> (state,
     UpdateInfo)``. The sizes and dtype are static fields (the train step builds its
-    buffer's example item from them)."""
+    buffer's example item from them), as is ``critics``, the critics' ensemble
+    (``critics.member(state.critic_params, 0)`` is critic 1's parameters)."""
 
     init: Callable[[jax.Array], AgentState]
     act: Callable[[Any, jax.Array], jax.Array]
@@ -139,6 +140,7 @@ class Agent(NamedTuple):
     act_dim: int
     dtype: Any
     policy_of: Callable[[AgentState], Any]
+    critics: Ensemble
 
 
 def polyak(new: Any, old: Any, hyper: Hyperparams) -> Any:
@@ -171,8 +173,8 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
                          critic_dropout=config.critic_dropout, batch_norm=config.batch_norm,
                          encoder=Encoder(SIZE, FRAMES) if config.pixels else None)
     defaults = hyperparams_of(config, dtype)
-    twin, delay, batch_norm, pixels = (config.twin_critics, config.policy_delay, config.batch_norm,
-                                       config.pixels)
+    critics = Ensemble(config.num_critics)
+    delay, batch_norm, pixels = config.policy_delay, config.batch_norm, config.pixels
     sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
     lr_decay, lr_final = config.lr_decay_steps, config.lr_final_fraction
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
@@ -189,13 +191,15 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
 
     def init_stats() -> BatchStats:
         actor_stats, critic_stats = nets.stats_init(dtype)
-        return BatchStats(actor_stats, critic_stats, _copy(actor_stats), _copy(critic_stats),
-                          *((_copy(critic_stats), _copy(critic_stats)) if twin else ()))
+        critic_stats = critics.stack([_copy(critic_stats) for _ in range(critics.size)])
+        return BatchStats(actor_stats, critic_stats, _copy(actor_stats), _copy(critic_stats))
 
     def init(key: jax.Array) -> AgentState:
         actor_key, critic_key = jax.random.split(key)
         actor_params = nets.actor_init(actor_key, dtype)
-        critic_params, critic_target, critic_opt = init_critic(critic_key)
+        # Critic 1 from the split, critic k > 1 from fold_in(key, k).
+        critic_keys = [critic_key] + [jax.random.fold_in(key, k) for k in range(2, critics.size + 1)]
+        critic_params, critic_target, critic_opt = critics.map(init_critic)(critics.stack(critic_keys))
         state = AgentState(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -205,10 +209,6 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
             critic_opt=critic_opt,
             step=jnp.zeros((), jnp.int32),
         )
-        if twin:
-            critic2_params, critic2_target, critic2_opt = init_critic(jax.random.fold_in(key, 2))
-            state = state._replace(critic2_params=critic2_params, critic2_target=critic2_target,
-                                   critic2_opt=critic2_opt)
         if batch_norm:
             state = state._replace(batch_stats=init_stats())
         return state
@@ -230,7 +230,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         if not (batch_norm or pixels):
             return state.actor_params
         return Policy(state.actor_params, stats(state, "actor"),
-                      state.critic_params["encoder"] if pixels else None)
+                      critics.member(state.critic_params, 0)["encoder"] if pixels else None)
 
     def act(policy, obs: jax.Array) -> jax.Array:
         if not (batch_norm or pixels):
@@ -257,18 +257,18 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
 
     def td_target(state: AgentState, batch: Batch, keys: UpdateKeys) -> jax.Array:
         """``y = r + discount · Q'(s', μ'(s'))``; TD3's switches smooth ``μ'(s')`` and take
-        the smaller of the two target critics."""
-        next_x = encode(state.critic_target, batch.next_obs)
+        the smallest of the target critics."""
+        next_x = encode(critics.member(state.critic_target, 0), batch.next_obs)
         next_action = nets.actor(state.actor_target, next_x, stats(state, "actor_target"))
         if sigma:
             normal = jax.random.normal(keys.target_noise, next_action.shape, next_action.dtype)
             next_action = smoothed(next_action, normal, sigma, noise_clip)
-        next_q = nets.critic(state.critic_target, next_x, next_action,
-                             stats=stats(state, "critic_target"))
-        if twin:
-            next_q2 = nets.critic(state.critic2_target, encode(state.critic2_target, batch.next_obs),
-                                  next_action, stats=stats(state, "critic2_target"))
-            next_q = jnp.minimum(next_q, next_q2)
+
+        def target_q(critic_target, critic_stats):
+            x = encode(critic_target, batch.next_obs) if pixels else next_x
+            return nets.critic(critic_target, x, next_action, stats=critic_stats)
+
+        next_q = critics.min(critics.map(target_q)(state.critic_target, stats(state, "critic_target")))
         return jax.lax.stop_gradient(batch.reward + batch.discount * next_q)
 
     def critic_step(params, opt_state, batch, target, weights, lr, dropout_key, critic_stats):
@@ -278,11 +278,15 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         updates, opt_state = optimizer(lr).update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, q, td_error, critic_stats
 
+    def critic_1(state: AgentState) -> tuple[Any, Any]:
+        """Critic 1's parameters and running statistics: the critic the actor follows."""
+        return critics.member((state.critic_params, stats(state, "critic")), 0)
+
     def policy_step(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
         """The actor's step through the updated critic 1, then the soft target updates."""
+        critic_params, critic_stats = critic_1(state)
         (actor_loss, actor_stats), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(
-            state.actor_params, state.critic_params, obs, dropout_key, stats(state, "actor"),
-            stats(state, "critic"))
+            state.actor_params, critic_params, obs, dropout_key, stats(state, "actor"), critic_stats)
         actor_updates, actor_opt = optimizer(hyper.actor_lr).update(
             actor_grads, state.actor_opt, state.actor_params)
         actor_params = optax.apply_updates(state.actor_params, actor_updates)
@@ -292,9 +296,6 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
             critic_target=polyak(state.critic_params, state.critic_target, hyper),
             actor_opt=actor_opt,
         )
-        if twin:
-            state = state._replace(
-                critic2_target=polyak(state.critic2_params, state.critic2_target, hyper))
         if batch_norm:
             state = with_target_stats(state, actor_stats, hyper)
         return state, actor_loss
@@ -306,14 +307,13 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         state = with_stats(state, actor=actor_stats,
                            actor_target=polyak(actor_stats, old.actor_target, hyper),
                            critic_target=polyak(old.critic, old.critic_target, hyper))
-        if twin:
-            state = with_stats(state, critic2_target=polyak(old.critic2, old.critic2_target, hyper))
         return state
 
     def policy_hold(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
         """A delayed update's turn without the actor's step: the actor's loss only."""
-        actor_loss, _ = actor_loss_fn(state.actor_params, state.critic_params, obs, dropout_key,
-                                      stats(state, "actor"), stats(state, "critic"))
+        critic_params, critic_stats = critic_1(state)
+        actor_loss, _ = actor_loss_fn(state.actor_params, critic_params, obs, dropout_key,
+                                      stats(state, "actor"), critic_stats)
         return state, actor_loss
 
     def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None,
@@ -334,7 +334,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
           delay, ``actor_loss`` is the actor's loss on the batch in every update, stepped
           or not.
         """
-        keys = update_keys(key) if draws else UpdateKeys(None, None, None, None)
+        keys = update_keys(key) if draws else UpdateKeys(None, (None, None), None)
         hyper = defaults if hyper is None else hyper
         if lr_decay:  # traced only when on: the default update is the same program
             factor = linear_decay(state.step, lr_decay, lr_final, dtype)
@@ -342,18 +342,15 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         if weights is None:
             weights = jnp.ones_like(batch.reward)
         target = td_target(state, batch, keys)
-        critic_params, critic_opt, critic_loss, q, td_error, critic_stats = critic_step(
-            state.critic_params, state.critic_opt, batch, target, weights, hyper.critic_lr, keys.critic,
-            stats(state, "critic"))
+        # Every critic's step on the same target; each has its own optimizer state (and
+        # gradient norm) and dropout key.
+        critic_params, critic_opt, critic_loss, q, td_error, critic_stats = critics.map(
+            critic_step, in_axes=(0, 0, None, None, None, None, 0, 0))(
+            state.critic_params, state.critic_opt, batch, target, weights, hyper.critic_lr,
+            critics.stack(keys.critics[:critics.size]), stats(state, "critic"))
         state = with_stats(state._replace(critic_params=critic_params, critic_opt=critic_opt),
                            critic=critic_stats)
-        if twin:
-            critic2_params, critic2_opt, critic2_loss, _, _, critic2_stats = critic_step(
-                state.critic2_params, state.critic2_opt, batch, target, weights, hyper.critic_lr,
-                keys.critic2, stats(state, "critic2"))
-            state = with_stats(state._replace(critic2_params=critic2_params, critic2_opt=critic2_opt),
-                               critic2=critic2_stats)
-            critic_loss = 0.5 * (critic_loss + critic2_loss)
+        critic_loss, (q, td_error) = critics.mean(critic_loss), critics.member((q, td_error), 0)
         if delay > 1:
             # TD3's `total_it % policy_freq == 0`, counting this update.
             state, actor_loss = jax.lax.cond((state.step + 1) % delay == 0, policy_step, policy_hold,
@@ -363,4 +360,4 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         info = UpdateInfo(critic_loss, actor_loss, jnp.mean(q), target, td_error)
         return state._replace(step=state.step + 1), info
 
-    return Agent(init, act, update, nets, obs_dim, act_dim, dtype, policy_of)
+    return Agent(init, act, update, nets, obs_dim, act_dim, dtype, policy_of, critics)

@@ -183,6 +183,11 @@ class Config:
 
         return pixels_id(self.env_id)
 
+    @property
+    def num_critics(self) -> int:
+        """The size of the critic ensemble: 2 with ``twin_critics`` (TD3), else 1."""
+        return 2 if self.twin_critics else 1
+
     def replace(self, **changes: Any) -> Config:
         """Returns a copy with ``changes`` applied (and validated)."""
         return dataclasses.replace(self, **changes)

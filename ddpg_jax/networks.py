@@ -149,6 +149,39 @@ class Networks(NamedTuple):
     encode: Any = None
 
 
+class Ensemble(NamedTuple):
+    """``size`` members of one network, as rejax's critics: their parameters (and whatever
+    else each member has: optimizer states, statistics, keys) stacked on a leading
+    ``[size]`` axis, and a function of one member ``vmap``ped over it. A lone member
+    (``size`` 1) keeps its own unstacked layout and the plain call: the same program and
+    the same state as without an ensemble."""
+
+    size: int
+
+    def stack(self, members: Sequence[Any]) -> Any:
+        """``size`` pytrees of one structure -> one ensemble pytree."""
+        if len(members) != self.size:
+            raise ValueError(f"{len(members)} members for an ensemble of {self.size}")
+        return members[0] if self.size == 1 else jax.tree.map(lambda *xs: jnp.stack(xs), *members)
+
+    def map(self, fn, in_axes: Any = 0):
+        """``fn`` over the members: ``vmap(fn, in_axes)`` (``None`` for arguments that all
+        members share), or ``fn`` itself for a lone member. Its outputs have the axis."""
+        return fn if self.size == 1 else jax.vmap(fn, in_axes=in_axes)
+
+    def member(self, tree: Any, i: int) -> Any:
+        """Member ``i`` of an ensemble pytree (or of ``map``'s outputs)."""
+        return tree if self.size == 1 else jax.tree.map(lambda x: x[i], tree)
+
+    def min(self, x: jax.Array) -> jax.Array:
+        """The smallest over the members of ``map``'s output ``x: [size, ...]``."""
+        return x if self.size == 1 else jnp.min(x, axis=0)
+
+    def mean(self, x: jax.Array) -> jax.Array:
+        """The mean over the members of ``map``'s output ``x: [size, ...]``."""
+        return x if self.size == 1 else jnp.mean(x, axis=0)
+
+
 def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
                   critic_layer_norm: bool = False, critic_dropout: float = 0.0,
                   batch_norm: bool = False, encoder: Encoder | None = None) -> Networks:

@@ -219,7 +219,8 @@ def test_buffers_and_n_step(changes):
     if cfg.buffer == "prioritized":  # priorities moved away from the initial maximum
         assert (np.asarray(out.state.buffer.max_priority) > 1).all()
     if cfg.twin_critics:  # vmapped over the runs like every other part of the state
-        assert np.asarray(jax.tree.leaves(out.state.agent.critic2_params)[0]).shape[0] == len(SEEDS)
+        kernel = np.asarray(out.state.agent.critic_params["fc1"]["kernel"])
+        assert kernel.shape[:2] == (len(SEEDS), 2)  # [runs, critics, fan_in, fan_out]
 
 
 @pytest.mark.slow

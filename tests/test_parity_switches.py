@@ -30,7 +30,8 @@ def test_one_td3_update_float64():
     report = parity.compare_updates(TD3.replace(policy_delay=1), steps=1, dtype="float64")
     assert report.worst(0) <= 1e-12 and report.worst(1) <= 1e-12, parity.format_updates(report)
     names = {r.name for r in report.rows}
-    assert {"critic2.fc1.kernel", "critic2_target.fc3.bias", "critic2_adam.nu.fc2.kernel"} <= names
+    assert {"critic.fc1.kernel", "critic_target.fc3.bias", "critic_adam.nu.fc2.kernel"} <= names
+    assert not any(name.startswith("critic2") for name in names)  # both critics in one array
 
 
 @pytest.mark.parametrize("config", [TD3, TD3.replace(buffer="prioritized", n_step=3), REGULARISED],
@@ -66,8 +67,12 @@ def test_conversion_round_trip_with_twin_critics_layer_norm_and_adamw():
     config = REGULARISED.replace(hidden_sizes=(8, 8), twin_critics=True)
     state = jax.jit(make_agent(config, 3, 1).init)(jax.random.PRNGKey(0))
     ref = torch_ref.DDPG(config, 3, 1)
-    assert isinstance(ref.critic2_optimizer, torch.optim.AdamW)
+    assert len(ref.critics) == 2 and isinstance(ref.critic_optimizers[1], torch.optim.AdamW)
     convert.load_agent_state(ref, state)
+    # torch's critics[i] is member i of the stacked critics.
+    for i, critic in enumerate(ref.critics):
+        np.testing.assert_array_equal(critic.fc1.weight.detach().numpy(),
+                                      np.asarray(state.critic_params["fc1"]["kernel"][i]).T)
     back = convert.agent_state_from_torch(ref, like=state)
     assert jax.tree.structure(back) == jax.tree.structure(state)
     for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(state), strict=True):

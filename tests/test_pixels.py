@@ -49,10 +49,7 @@ def test_encoder_is_shared_and_learns_from_the_critic():
     state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     assert "encoder" in state.critic_params and "encoder" not in state.actor_params
     assert sorted(state.critic_params["encoder"]) == ["conv1", "conv2", "conv3", "fc"]
-    rng = np.random.default_rng(0)
-    f = lambda *shape: jnp.asarray(rng.uniform(size=shape), jnp.float32)  # noqa: E731
-    batch = Batch(obs=f(4, OBS), action=f(4, 1) * 2 - 1, reward=f(4), next_obs=f(4, OBS),
-                  discount=jnp.full((4,), 0.99, jnp.float32))
+    batch = _batch()
     new, info = jax.jit(agent.update)(jax.random.PRNGKey(1), state, batch)
     assert np.isfinite(float(info.critic_loss)) and np.isfinite(float(info.actor_loss))
     old_kernel = state.critic_params["encoder"]["conv1"]["kernel"]
@@ -61,6 +58,37 @@ def test_encoder_is_shared_and_learns_from_the_critic():
     assert policy.encoder is new.critic_params["encoder"]
     action = agent.act(policy, batch.obs[0])
     assert action.shape == (1,) and -1.0 <= float(action[0]) <= 1.0
+
+
+@pytest.mark.slow
+def test_twin_critics_have_an_encoder_each():
+    """Each critic of the ensemble learns its own encoder; the actor reads critic 1's,
+    and each target critic sees s' through its own."""
+    config = Config(pixels=True, twin_critics=True, hidden_sizes=(16, 16), batch_size=4,
+                    buffer_size=16, learning_starts=4)
+    agent = make_agent(config, OBS, 1)
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
+    kernel = np.asarray(state.critic_params["encoder"]["conv1"]["kernel"])
+    assert kernel.shape[0] == 2 and not np.array_equal(kernel[0], kernel[1])
+    batch = _batch()
+    new, info = jax.jit(agent.update)(jax.random.PRNGKey(1), state, batch)
+    new_kernel = np.asarray(new.critic_params["encoder"]["conv1"]["kernel"])
+    assert not np.array_equal(new_kernel[0], kernel[0]) and not np.array_equal(new_kernel[1], kernel[1])
+    np.testing.assert_array_equal(agent.policy_of(new).encoder["conv1"]["kernel"], new_kernel[0])
+    nets = agent.networks
+    targets = [jax.tree.map(lambda x, i=i: x[i], state.critic_target) for i in (0, 1)]
+    next_action = nets.actor(state.actor_target, nets.encode(targets[0]["encoder"], batch.next_obs))
+    q1, q2 = (nets.critic(t, nets.encode(t["encoder"], batch.next_obs), next_action) for t in targets)
+    assert not np.allclose(q1, q2)
+    np.testing.assert_allclose(info.td_target, batch.reward + batch.discount * jnp.minimum(q1, q2),
+                               rtol=1e-5, atol=1e-6)
+
+
+def _batch() -> Batch:
+    rng = np.random.default_rng(0)
+    f = lambda *shape: jnp.asarray(rng.uniform(size=shape), jnp.float32)  # noqa: E731
+    return Batch(obs=f(4, OBS), action=f(4, 1) * 2 - 1, reward=f(4), next_obs=f(4, OBS),
+                 discount=jnp.full((4,), 0.99, jnp.float32))
 
 
 def test_pixels_are_refused_on_the_device():

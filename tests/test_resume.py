@@ -405,7 +405,8 @@ def test_td3_switches_stop_and_resume_is_bitwise_identical(tmp_path):
     train(config, tmp_path / "resumed", resume=True, quiet=True)
     assert_same_run(tmp_path / "straight", tmp_path / "resumed")
     names = _arrays(list_checkpoints(tmp_path / "straight" / "checkpoints")[-1][1])
-    for part in ("critic2_opt", "batch_stats.critic2_target"):
+    for part in ("critic_opt", "batch_stats.critic_target"):
         assert any(k.startswith(f"['state'].agent.{part}") for k in names), sorted(names)[:5]
     loaded_config, _, state = load_run(tmp_path / "straight")
-    assert loaded_config == config and state.agent.critic2_target is not None
+    assert loaded_config == config
+    assert np.shape(state.agent.critic_target["fc1"]["kernel"])[0] == 2  # both critics, stacked

@@ -14,7 +14,7 @@ import numpy as np
 import optax
 import pytest
 
-from ddpg_jax.agent import make_agent, smoothed, target_noise_normal
+from ddpg_jax.agent import make_agent, smoothed, target_noise_normal, update_keys
 from ddpg_jax.config import Config
 from ddpg_jax.optim import adam, optimizer
 from ddpg_jax.replay.base import Batch
@@ -66,25 +66,81 @@ def test_switches_default_off():
     assert Config.from_dict(changed.to_dict()) == changed
 
 
+def _critic(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
 def test_twin_critics_target_is_the_smaller_target_q():
     _, agent, state = _agent(twin_critics=True)
-    assert state.critic2_params is not None
-    assert not _same(state.critic_params, state.critic2_params)  # initialised apart
+    assert agent.critics.size == 2
+    for part in ("critic_params", "critic_target", "critic_opt"):  # one stacked ensemble
+        assert {x.shape[0] for x in jax.tree.leaves(getattr(state, part))} == {2}, part
+    assert not _same(_critic(state.critic_params, 0), _critic(state.critic_params, 1))  # apart
     batch = _batch()
     new_state, info = jax.jit(agent.update)(KEY, state, batch)
     nets = agent.networks
     next_action = nets.actor(state.actor_target, batch.next_obs)
-    q1 = nets.critic(state.critic_target, batch.next_obs, next_action)
-    q2 = nets.critic(state.critic2_target, batch.next_obs, next_action)
+    q1 = nets.critic(_critic(state.critic_target, 0), batch.next_obs, next_action)
+    q2 = nets.critic(_critic(state.critic_target, 1), batch.next_obs, next_action)
     want = batch.reward + batch.discount * jnp.minimum(q1, q2)
     np.testing.assert_allclose(info.td_target, want, rtol=1e-6, atol=1e-6)
-    assert not _same(new_state.critic2_params, state.critic2_params)
-    assert not _same(new_state.critic2_target, state.critic2_target)
+    assert not np.allclose(q1, q2)  # the minimum picks between two different values
+    for i in (0, 1):
+        assert not _same(_critic(new_state.critic_params, i), _critic(state.critic_params, i))
+        assert not _same(_critic(new_state.critic_target, i), _critic(state.critic_target, i))
 
 
-def test_plain_state_has_no_second_critic():
-    _, _, state = _agent()
-    assert state.critic2_params is None and state.critic2_target is None and state.critic2_opt is None
+def test_twin_critics_start_as_two_critics_from_their_own_keys():
+    """Critic 1 from the init key's split, critic 2 from ``fold_in(key, 2)``: each as one
+    critic alone would start, stacked; their Adam states at count 0."""
+    _, agent, state = _agent(twin_critics=True)
+    nets = agent.networks
+    first = jax.jit(nets.critic_init)(jax.random.split(KEY)[1])
+    second = jax.jit(nets.critic_init)(jax.random.fold_in(KEY, 2))
+    assert _same(_critic(state.critic_params, 0), first) and _same(_critic(state.critic_target, 0), first)
+    assert _same(_critic(state.critic_params, 1), second) and _same(_critic(state.critic_target, 1), second)
+    np.testing.assert_array_equal(state.critic_opt[0].count, [0, 0])
+    _, plain_agent, plain = _agent()  # one critic: its own layout, critic 1's parameters
+    assert plain_agent.critics.size == 1 and _same(plain.critic_params, first)
+    assert jax.tree.structure(plain) == jax.tree.structure(state)
+
+
+def test_twin_critics_update_is_each_critic_updated_alone():
+    """The stacked update does for each critic what a one-critic update with the same
+    target, optimizer state and key does."""
+    config, agent, state = _agent(twin_critics=True, critic_dropout=0.1, grad_clip_norm=0.5)
+    batch = _batch()
+    new, info = jax.jit(agent.update)(KEY, state, batch)
+    single = make_agent(config.replace(twin_critics=False), 3, 2)
+    losses = []
+    for i, key in enumerate(update_keys(KEY).critics):
+        (loss, (_, td_error, _)), grads = jax.value_and_grad(
+            lambda p: _critic_loss(single, p, batch, info.td_target, key), has_aux=True)(
+            _critic(state.critic_params, i))
+        assert float(optax.tree.norm(grads)) > 0.5  # the clipping acts, on this critic's norm
+        updates, opt = optimizer(1e-3, clip_norm=0.5).update(grads, _critic(state.critic_opt, i))
+        want = optax.apply_updates(_critic(state.critic_params, i), updates)
+        for got, expected in [(_critic(new.critic_params, i), want), (_critic(new.critic_opt, i), opt)]:
+            assert jax.tree.structure(got) == jax.tree.structure(expected)
+            for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(expected), strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+        losses.append(loss)
+        if i == 0:
+            np.testing.assert_allclose(info.td_error, td_error, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(info.critic_loss, np.mean(losses), rtol=1e-5)
+
+
+def _critic_loss(agent, params, batch, target, key):
+    q = agent.networks.critic(params, batch.obs, batch.action, key)
+    return jnp.mean(jnp.square(target - q)), (q, target - q, None)
+
+
+def test_plain_state_has_one_critic_in_its_own_layout():
+    _, agent, state = _agent()
+    assert agent.critics.size == 1
+    assert sorted(state.critic_params) == ["fc1", "fc2", "fc3"]
+    assert state.critic_params["fc1"]["kernel"].shape == (5, 16)
+    assert state.critic_opt[0].count.shape == ()
 
 
 def test_target_policy_smoothing_uses_the_update_key():
@@ -230,8 +286,9 @@ def test_batch_norm_statistics_in_updates_running_ones_when_acting():
 
 def test_batch_norm_with_twin_critics_and_delay():
     _, agent, state = _agent(batch_norm=True, twin_critics=True, policy_delay=2)
+    assert state.batch_stats.critic["bn0"]["mean"].shape == (2, 3)  # stacked as the critics
     new, _ = jax.jit(agent.update)(KEY, state, _batch())
-    assert not _same(new.batch_stats.critic2, state.batch_stats.critic2)
+    assert not _same(_critic(new.batch_stats.critic, 1), _critic(state.batch_stats.critic, 1))
     # The delayed update did not step the actor: its statistics stay too.
     assert _same(new.batch_stats.actor, state.batch_stats.actor)
-    assert _same(new.batch_stats.critic2_target, state.batch_stats.critic2_target)
+    assert _same(new.batch_stats.critic_target, state.batch_stats.critic_target)

@@ -45,8 +45,7 @@ RELATIVE = "rel = max|jax - torch| / max(max|torch|, tiny)"
 
 # AgentState fields -> the names the tables use.
 _GROUPS = {"actor_params": "actor", "critic_params": "critic", "actor_opt": "actor_adam",
-           "critic_opt": "critic_adam", "step": "updates", "critic2_params": "critic2",
-           "critic2_opt": "critic2_adam"}
+           "critic_opt": "critic_adam", "step": "updates"}
 
 
 class ParityError(RuntimeError):
@@ -91,7 +90,8 @@ def _name(path: tuple[Any, ...]) -> str:
 def flatten_state(state: AgentState) -> dict[str, np.ndarray]:
     """Every array of an agent state under a readable name, from its key paths
     (``actor.fc1.kernel``, ``critic_target.fc2.bias``, ``actor_adam.nu.fc1.kernel``,
-    ``critic_adam.count``, ``updates``), in the state's own order."""
+    ``critic_adam.count``, ``updates``), in the state's own order. With twin critics a
+    ``critic*`` array holds both (``[2, ...]``, as the state stacks them)."""
     leaves, _ = jax.tree_util.tree_flatten_with_path(state)
     return {_name(path): np.array(leaf) for path, leaf in leaves}
 

@@ -169,8 +169,8 @@ class _Comparison:
         return new_state, buffer_state, info, sample
 
     def _probe_fn(self, state: AgentState, obs, action):
-        nets = self.ts.agent.networks
-        return nets.actor(state.actor_params, obs), nets.critic(state.critic_params, obs, action)
+        nets, critic_1 = self.ts.agent.networks, self.ts.agent.critics.member(state.critic_params, 0)
+        return nets.actor(state.actor_params, obs), nets.critic(critic_1, obs, action)
 
     def record(self, stage: int, name: str, a, b) -> None:
         self.rows.setdefault(name, Row(name, {})).stages[stage] = difference(a, b)
@@ -208,10 +208,11 @@ class _Comparison:
             ring = buffer_state.ring
             exp = nstep.assemble(ring.data, slots, ring.insert_pos, ring.size, buffer.n_step,
                                  nstep.discount_powers(config.gamma, buffer.n_step))
-            next_q = nets.critic(agent_state.critic_target, exp.next_obs,
-                                 nets.actor(agent_state.actor_target, exp.next_obs))
-            td = exp.reward + exp.discount * next_q - nets.critic(agent_state.critic_params, exp.obs,
-                                                                   exp.action)
+            # Critic 1's δ, as the torch reference's (and the update's td_error).
+            target, online = self.ts.agent.critics.member(
+                (agent_state.critic_target, agent_state.critic_params), 0)
+            next_q = nets.critic(target, exp.next_obs, nets.actor(agent_state.actor_target, exp.next_obs))
+            td = exp.reward + exp.discount * next_q - nets.critic(online, exp.obs, exp.action)
             return buffer.set_priorities(buffer_state, slots, jnp.abs(td) + config.per_eps), td
 
         self.buffer_state, jax_td = prime(self.jax_state, self.buffer_state,

@@ -7,7 +7,9 @@ An optax Adam state ``(ScaleByAdamState(count, mu, nu), EmptyState())`` correspo
 torch's per-parameter ``step``, ``exp_avg`` (= ``mu``) and ``exp_avg_sq`` (= ``nu``).
 With both converters, either implementation can start from the other's exact state.
 
-This module knows the JAX agent's state layout (``ddpg_jax.agent.AgentState``); the rest
+This module knows the JAX agent's state layout (``ddpg_jax.agent.AgentState``): the
+critics' parts are one ensemble (``networks.Ensemble``; with twin critics each leaf
+stacks critic 1's and critic 2's), and torch's ``critics[i]`` is its member ``i``. The rest
 of ``torch_ref`` knows only the config.
 """
 
@@ -24,6 +26,7 @@ import torch
 from torch import nn
 
 from ddpg_jax.agent import AgentState
+from ddpg_jax.networks import Ensemble
 from ddpg_jax.torch_ref.ddpg import DDPG
 
 Params = dict[str, dict[str, Any]]  # {"fc1": {"kernel", "bias"}, ...}
@@ -121,31 +124,31 @@ def adam_state_from_torch(optimizer: torch.optim.Adam, module: nn.Module, like: 
     return tuple(adam if isinstance(part, optax.ScaleByAdamState) else part for part in like)
 
 
-def _modules(agent: DDPG) -> dict[str, nn.Module]:
-    """The agent's networks by the ``AgentState`` field that holds their parameters."""
-    modules = {"actor_params": agent.actor, "critic_params": agent.critic,
-               "actor_target": agent.actor_target, "critic_target": agent.critic_target}
-    if agent.critic2 is not None:
-        modules.update(critic2_params=agent.critic2, critic2_target=agent.critic2_target)
-    return modules
+def _modules(agent: DDPG) -> dict[str, list[nn.Module]]:
+    """The agent's networks by the ``AgentState`` field that holds their parameters (one
+    module per member of the field's ensemble)."""
+    return {"actor_params": [agent.actor], "critic_params": agent.critics,
+            "actor_target": [agent.actor_target], "critic_target": agent.critic_targets}
 
 
-def _optimizers(agent: DDPG) -> dict[str, tuple[torch.optim.Optimizer, nn.Module]]:
+def _optimizers(agent: DDPG) -> dict[str, list[tuple[torch.optim.Optimizer, nn.Module]]]:
     """The agent's optimizers (and the module each steps) by ``AgentState`` field."""
-    optimizers = {"actor_opt": (agent.actor_optimizer, agent.actor),
-                  "critic_opt": (agent.critic_optimizer, agent.critic)}
-    if agent.critic2 is not None:
-        optimizers["critic2_opt"] = (agent.critic2_optimizer, agent.critic2)
-    return optimizers
+    return {"actor_opt": [(agent.actor_optimizer, agent.actor)],
+            "critic_opt": list(zip(agent.critic_optimizers, agent.critics, strict=True))}
 
 
 def load_agent_state(agent: DDPG, state: AgentState) -> None:
     """Makes the torch ``agent`` an exact copy of the JAX ``state`` (networks, targets,
-    Adam states, update count; the second critic's too), cast to the agent's dtype."""
-    for field, module in _modules(agent).items():
-        module.load_state_dict(params_to_state_dict(getattr(state, field), agent.dtype))
-    for field, (optimizer, module) in _optimizers(agent).items():
-        load_adam_state(optimizer, module, getattr(state, field))
+    Adam states, update count; every critic's), cast to the agent's dtype."""
+    for field, modules in _modules(agent).items():
+        members = Ensemble(len(modules))
+        for i, module in enumerate(modules):
+            module.load_state_dict(params_to_state_dict(members.member(getattr(state, field), i),
+                                                        agent.dtype))
+    for field, pairs in _optimizers(agent).items():
+        members = Ensemble(len(pairs))
+        for i, (optimizer, module) in enumerate(pairs):
+            load_adam_state(optimizer, module, members.member(getattr(state, field), i))
     agent.updates = int(state.step)
 
 
@@ -154,8 +157,12 @@ def agent_state_from_torch(agent: DDPG, like: AgentState | None = None) -> Agent
     ``AgentState`` (float64 needs ``jax_enable_x64``). ``like``, a JAX state of the same
     config, gives the optimizer states their chain's structure (weight decay, clipping);
     without it they are plain Adam's."""
-    parts = {field: state_dict_to_params(module.state_dict()) for field, module in _modules(agent).items()}
-    for field, (optimizer, module) in _optimizers(agent).items():
-        parts[field] = adam_state_from_torch(optimizer, module,
-                                             None if like is None else getattr(like, field))
+    parts = {field: Ensemble(len(modules)).stack([state_dict_to_params(m.state_dict()) for m in modules])
+             for field, modules in _modules(agent).items()}
+    for field, pairs in _optimizers(agent).items():
+        members = Ensemble(len(pairs))
+        parts[field] = members.stack([
+            adam_state_from_torch(optimizer, module,
+                                  None if like is None else members.member(getattr(like, field), i))
+            for i, (optimizer, module) in enumerate(pairs)])
     return AgentState(step=jnp.asarray(agent.updates, jnp.int32), **parts)

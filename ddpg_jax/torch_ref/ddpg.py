@@ -11,8 +11,9 @@ importance-weighted ``mean(w (Q - y)^2)``. ``learn(indices)`` is one step of the
 training loop around ``update``: read the slots, weigh them (β from the update count),
 update, and give the slots their new priorities ``|δ| + ε``.
 
-The config's switches, where torch has them cheaply: TD3's twin critics (a second
-critic, target and optimizer; the target is ``min(Q1', Q2')``), target policy smoothing
+The config's switches, where torch has them cheaply: TD3's twin critics (``critics``,
+``critic_targets`` and ``critic_optimizers`` hold two, each a module or optimizer of its
+own; the target is ``min(Q1', Q2')``), target policy smoothing
 (``update`` takes the standard normal under it, so a parity check can hand in JAX's),
 and the policy delay; the critic's layer norm; weight decay (``optim.AdamW``); gradient
 clipping by global norm (written out as optax's ``clip_by_global_norm``, which, unlike
@@ -60,19 +61,14 @@ class DDPG:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed if seed is None else seed)
             self.actor = Actor(state_dim, action_dim, config.hidden_sizes).to(dtype)
-            self.critic = Critic(state_dim, action_dim, config.hidden_sizes,
-                                 config.critic_layer_norm).to(dtype)
-            self.critic2 = (Critic(state_dim, action_dim, config.hidden_sizes,
+            self.critics = [Critic(state_dim, action_dim, config.hidden_sizes,
                                    config.critic_layer_norm).to(dtype)
-                            if config.twin_critics else None)
+                            for _ in range(config.num_critics)]
         self.actor_target = copy.deepcopy(self.actor)
-        self.critic_target = copy.deepcopy(self.critic)
-        self.critic2_target = copy.deepcopy(self.critic2)
+        self.critic_targets = [copy.deepcopy(critic) for critic in self.critics]
         self.weight_decay = config.weight_decay
         self.actor_optimizer = self._optimizer(self.actor, config.actor_lr)
-        self.critic_optimizer = self._optimizer(self.critic, config.critic_lr)
-        self.critic2_optimizer = (self._optimizer(self.critic2, config.critic_lr)
-                                  if self.critic2 is not None else None)
+        self.critic_optimizers = [self._optimizer(critic, config.critic_lr) for critic in self.critics]
 
         self.replay_buffer = make_replay_buffer(config, state_dim, action_dim, dtype)
         self.noise = make_noise(config, action_dim, dtype)
@@ -92,6 +88,21 @@ class DDPG:
         self.lr_final_fraction = config.lr_final_fraction
         self.dtype = dtype
         self.updates = 0  # number of update() calls so far
+
+    @property
+    def critic(self) -> nn.Module:
+        """Critic 1, the one the actor follows."""
+        return self.critics[0]
+
+    @property
+    def critic_target(self) -> nn.Module:
+        """Critic 1's target."""
+        return self.critic_targets[0]
+
+    @property
+    def critic_optimizer(self) -> optim.Optimizer:
+        """Critic 1's optimizer."""
+        return self.critic_optimizers[0]
 
     def _optimizer(self, module: nn.Module, lr: float) -> optim.Optimizer:
         if self.weight_decay:
@@ -118,8 +129,8 @@ class DDPG:
                                                                     self.target_noise_clip)
             next_action = (next_action + noise).clamp(-1.0, 1.0)
         target_q = self.critic_target(next_state, next_action)
-        if self.critic2 is not None:
-            target_q = torch.min(target_q, self.critic2_target(next_state, next_action))
+        for critic_target in self.critic_targets[1:]:
+            target_q = torch.min(target_q, critic_target(next_state, next_action))
         return reward + (1 - done) * gamma * target_q
 
     def _step(self, optimizer: optim.Optimizer, module: nn.Module, loss: torch.Tensor) -> None:
@@ -158,24 +169,21 @@ class DDPG:
         if self.lr_decay_steps:  # linearly down to lr_final_fraction over lr_decay_steps updates
             left = min(max(1.0 - self.updates / self.lr_decay_steps, 0.0), 1.0)
             factor = self.lr_final_fraction + (1.0 - self.lr_final_fraction) * left
-            for name, optimizer in (("actor", self.actor_optimizer), ("critic", self.critic_optimizer),
-                                    ("critic", self.critic2_optimizer)):
-                for group in optimizer.param_groups if optimizer is not None else ():
+            for name, optimizer in [("actor", self.actor_optimizer),
+                                    *(("critic", o) for o in self.critic_optimizers)]:
+                for group in optimizer.param_groups:
                     group["lr"] = self.learning_rates[name] * factor
         target_q = self.target_q(batch, target_noise)
-        critic_loss, current_q = self._critic_step(self.critic, self.critic_optimizer, batch,
-                                                   target_q, weights)
-        if self.critic2 is not None:
-            critic2_loss, _ = self._critic_step(self.critic2, self.critic2_optimizer, batch,
-                                                target_q, weights)
-            critic_loss = 0.5 * (critic_loss + critic2_loss)
+        steps = [self._critic_step(critic, optimizer, batch, target_q, weights)
+                 for critic, optimizer in zip(self.critics, self.critic_optimizers, strict=True)]
+        critic_loss = sum(loss for loss, _ in steps) / len(steps)
+        current_q = steps[0][1]  # critic 1's
 
         if (self.updates + 1) % self.policy_delay == 0:  # TD3's `total_it % policy_freq == 0`
             actor_loss = -self.critic(batch.state, self.actor(batch.state)).mean()
             self._step(self.actor_optimizer, self.actor, actor_loss)
-            _soft_update(self.critic, self.critic_target, self.tau)
-            if self.critic2 is not None:
-                _soft_update(self.critic2, self.critic2_target, self.tau)
+            for critic, critic_target in zip(self.critics, self.critic_targets, strict=True):
+                _soft_update(critic, critic_target, self.tau)
             _soft_update(self.actor, self.actor_target, self.tau)
         else:
             with torch.no_grad():
