@@ -161,7 +161,8 @@ def policy_reading(path: Path, gamma_horizon: int = 1000) -> dict:
         discount *= config.gamma
     networks = ts.agent.networks
     up = jnp.asarray(upright)[None]
-    q = float(networks.critic(agent.critic_params, up, ts.agent.act(agent.actor_params, up))[0])
+    critic_1 = ts.agent.critics.member(agent.critic_params, 0)  # the critic the actor follows
+    q = float(networks.critic(critic_1, up, ts.agent.act(agent.actor_params, up))[0])
     return {"first_100_steps": float(np.mean(first)), "last_100_steps": float(np.mean(last)),
             "hold_abs_theta": float(np.mean(hold)), "q_upright": q, "mc_upright": ret}
 
