@@ -114,9 +114,8 @@ def test_twin_critics_update_is_each_critic_updated_alone():
     single = make_agent(config.replace(twin_critics=False), 3, 2)
     losses = []
     for i, key in enumerate(update_keys(KEY).critics):
-        (loss, (_, td_error, _)), grads = jax.value_and_grad(
-            lambda p: _critic_loss(single, p, batch, info.td_target, key), has_aux=True)(
-            _critic(state.critic_params, i))
+        (loss, (_, td_error, _)), grads = jax.value_and_grad(_critic_loss, argnums=1, has_aux=True)(
+            single, _critic(state.critic_params, i), batch, info.td_target, key)
         assert float(optax.tree.norm(grads)) > 0.5  # the clipping acts, on this critic's norm
         updates, opt = optimizer(1e-3, clip_norm=0.5).update(grads, _critic(state.critic_opt, i))
         want = optax.apply_updates(_critic(state.critic_params, i), updates)
