@@ -1,10 +1,10 @@
 """JAX's persistent compilation cache, kept in the user's cache directory.
 
 XLA compiles every jitted function of a run (the state init, the fused train step, the
-first action, the policy) before the first step; on a 2-core CPU that is seconds per
-run. With the cache on, a later run of the same shapes (same config sizes, same jax and
-XLA flags) loads the executables from disk instead. The cache holds compiled code only,
-so it changes no number a run computes.
+first action, the policy) before the first step, seconds per run on a small CPU
+(docs/benchmarks.md, Start-up time). With the cache on, a later run of the same shapes
+(same config sizes, same jax and XLA flags) loads the executables from disk instead. The
+cache holds compiled code only, so it changes no number a run computes.
 
 Where it lives, first match wins:
 
@@ -43,7 +43,7 @@ def enable(override: str | os.PathLike | None = None) -> Path | None:
     """Points JAX's persistent compilation cache at ``cache_dir(override)``.
 
     Every executable is cached, however short its compile (JAX's default skips those
-    under one second, which on this CPU is most of a run's). Call it before the first
+    under one second, and most of a run's compile faster than that). Call it before the first
     compilation; it is a no-op when the cache is off.
 
     Returns:

@@ -77,8 +77,8 @@ def check_resources(config: Config, spec: EnvSpec) -> None:
 
 
 
-# An evaluation keeps one environment per episode: a classic-control one holds ~6 KiB
-# (measured with Pendulum-v1); this leaves room for larger ones.
+# An evaluation keeps one environment per episode: a classic-control one holds a few KiB
+# (Pendulum-v1 about 6); this leaves room for larger ones.
 EVAL_BYTES_PER_EPISODE = 64 * 2**10
 
 

@@ -7,9 +7,9 @@ produced, samples a batch and updates the agent (once the buffer holds
 replay), and picks the next exploratory action. The host loop jits it once per run; an
 on-device loop can use it as the body of a ``lax.scan``.
 
-The host loop calls it with numpy arrays (``host_transition``): measured against packing
-the seven arrays into one flat vector (``experiments/bench/train_speed.py``), the pytree
-call was as fast or faster, so there is no packed adapter.
+The host loop calls it with numpy arrays (``host_transition``) rather than packing the
+seven arrays into one flat vector: the pytree call is no slower, so there is no packed
+adapter (``experiments/bench/train_speed.py`` compares the two; docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -231,8 +231,8 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
     def learn_or_skip(can_learn, key, agent_state: AgentState, buffer_state, hyper):
         if not select_learning:
             return jax.lax.cond(can_learn, update_branch, skip, key, agent_state, buffer_state, hyper)
-        # XLA's CPU backend runs the convolutions of a pixel encoder ~6x slower inside a
-        # conditional (measured: 490 ms against 80 ms per update), so with pixels the
+        # XLA's CPU backend runs the convolutions of a pixel encoder several times slower
+        # inside a conditional than outside one, so with pixels the
         # update always runs and its result is kept once the buffer is ready.
         learned = update_branch(key, agent_state, buffer_state, hyper)
         skipped = skip(key, agent_state, buffer_state, hyper)

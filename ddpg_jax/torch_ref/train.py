@@ -154,8 +154,8 @@ def benchmark_steps_per_second(config: Config, threads: int | None = 1) -> float
     """Env steps/s of ``train(config)`` (float32, ``config.total_steps`` steps), for
     ``experiments/bench/train_speed.py``.
 
-    ``threads`` defaults to one torch thread: on a 2-core machine shared with other work,
-    torch's default of one thread per core made a 256-256 update up to 20x slower
-    (93 ms against 4.7 ms) by oversubscribing the cores. ``None`` keeps torch's setting.
+    ``threads`` defaults to one torch thread: on a machine shared with other work,
+    torch's default of one thread per core oversubscribes the cores and makes a small
+    update many times slower. ``None`` keeps torch's setting.
     """
     return train(config, threads=threads).steps_per_second
