@@ -1,10 +1,11 @@
 """``ddpg-jax`` for the documented commands, at tiny sizes: tests/test_docs_commands.py
 runs every shell block of the README and docs/ with ``ddpg-jax`` bound to this script.
 
-Only sizes change, never what a command does: ``--total-steps`` is divided by 20 (so a
-resume to twice the steps still resumes to twice), ``--seeds 0-7`` keeps its first two
-seeds, a new ``train`` gets tiny networks, batches and evaluations, ``parity`` a few
-updates, and a sweep file a copy with a few hundred steps a run and at most two trials.
+Only sizes change, never what a command does (the seeds stay, so a later command finds
+every run): ``--total-steps`` is divided by 20 (so a resume to twice the steps still
+resumes to twice), a new ``train`` gets tiny networks, batches and evaluations, ``parity``
+at most 5 updates, and a sweep file a copy with a hundred-odd steps a run and at most two
+trials.
 A flag the command line no longer knows still fails, as it would for a reader.
 """
 
@@ -35,16 +36,10 @@ def _replace_value(argv: list[str], flag: str, new) -> list[str]:
     return out
 
 
-def _two_seeds(text: str) -> str:
-    m = re.fullmatch(r"(\d+)-(\d+)", text)
-    return f"{m[1]}-{min(int(m[1]) + 1, int(m[2]))}" if m else text
-
-
 def shrink_train(argv: list[str]) -> list[str]:
     if "--help" in argv or "-h" in argv:
         return argv
     out = _replace_value(argv, "--total-steps", lambda v: fewer_steps(int(v)))
-    out = _replace_value(out, "--seeds", _two_seeds)
     if "--resume" in out:  # only the steps may change on resume
         return out
     if "--total-steps" not in out:
@@ -53,8 +48,12 @@ def shrink_train(argv: list[str]) -> list[str]:
 
 
 def shrink_parity(argv: list[str]) -> list[str]:
+    if "--help" in argv or "-h" in argv:
+        return argv
     out = _replace_value(argv, "--steps", lambda v: min(int(v), 5))
-    return _replace_value(out, "--run", lambda v: min(int(v), 400))
+    if "--steps" not in out:
+        out += ["--steps", "5"]
+    return _replace_value(out, "--run", lambda v: min(int(v), 200))
 
 
 def shrunk_sweep_file(path: Path, workdir: Path) -> Path:

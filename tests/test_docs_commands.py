@@ -103,10 +103,10 @@ def test_shrink_keeps_the_flags_and_shrinks_the_sizes(tmp_path):
     assert out[:5] == ["train", "--total-steps", "300", "--run-dir", "a"] and "--hidden-sizes" in out
     assert shrink(["train", "--resume", "a", "--total-steps", "6000"], tmp_path) == [
         "train", "--resume", "a", "--total-steps", "300"]
-    assert "0-1" in shrink(["train", "--on-device", "--seeds", "0-7"], tmp_path)
+    assert shrink(["train", "--on-device", "--seeds", "0-7"], tmp_path)[1:4] == ["--on-device", "--seeds", "0-7"]
     assert shrink(["train", "--tau", "1.5", "--no-such-flag"], tmp_path)[1:4] == ["--tau", "1.5", "--no-such-flag"]
     assert shrink(["parity", "--steps", "500", "--run", "2000"], tmp_path) == [
-        "parity", "--steps", "5", "--run", "400"]
+        "parity", "--steps", "5", "--run", "200"]
     shrunk = shrink(["sweep", str(ROOT / "experiments" / "sweeps" / "grid_2x2.toml")], tmp_path)[1]
     import tomllib
 
@@ -121,9 +121,7 @@ python() { "$DOCS_PYTHON" "$@"; }
 """
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("block", [b for b in all_blocks() if runnable(b)], ids=lambda b: b.id)
-def test_documented_commands_run(block, tmp_path):
+def _run_block(block: Block, tmp_path: Path) -> None:
     (tmp_path / "experiments").symlink_to(ROOT / "experiments")
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "MPLBACKEND": "Agg",
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
@@ -134,3 +132,24 @@ def test_documented_commands_run(block, tmp_path):
         args = [sys.executable, "-c", block.text]
     out = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900, check=False)
     assert out.returncode == 0, f"{block.id} failed:\n{block.text}\n{out.stdout[-2000:]}\n{out.stderr[-3000:]}"
+
+
+def _page_tests(page: Path) -> type | None:
+    """A test class per page, so that ``--dist loadscope`` spreads the pages over workers."""
+    page_blocks = [b for b in blocks(page) if runnable(b)]
+    if not page_blocks:
+        return None
+
+    @pytest.mark.slow
+    @pytest.mark.parametrize("block", page_blocks, ids=lambda b: f"line{b.line}")
+    def test_commands_run(self, block, tmp_path):
+        _run_block(block, tmp_path)
+
+    name = "TestCommandsOf_" + re.sub(r"\W", "_", str(page.relative_to(ROOT)).removesuffix(".md"))
+    return type(name, (), {"test_commands_run": test_commands_run})
+
+
+for _page in PAGES:
+    _cls = _page_tests(_page)
+    if _cls is not None:
+        globals()[_cls.__name__] = _cls
