@@ -9,6 +9,7 @@ import math
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -17,7 +18,7 @@ from hypothesis import strategies as st
 
 import ddpg_jax
 from ddpg_jax.cli import main
-from ddpg_jax.config import Config
+from ddpg_jax.config import INT32_MAX, SEED_FIELDS, UINT32_MAX, Config
 from ddpg_jax.envs import make_env
 from ddpg_jax.loop import TrainingDiverged, train
 from ddpg_jax.resources import check_resources
@@ -67,6 +68,29 @@ def _check_error(msg: str, changed) -> None:
     assert _names_a_field(msg, changed), (msg, changed)
 
 
+def _check_parsed(config: Config) -> None:
+    """What holds of every config that parses: each field has its default's type and is in
+    range, and the config survives to_dict/from_dict, JSON and TOML unchanged."""
+    for f in dataclasses.fields(Config):
+        value, default = getattr(config, f.name), f.default
+        if f.name == "hidden_sizes":
+            assert type(value) is tuple and value and all(type(h) is int and 1 <= h <= INT32_MAX
+                                                          for h in value), value
+        elif isinstance(default, float):
+            assert type(value) is float and math.isfinite(value), (f.name, value)
+        elif type(default) is int:
+            assert type(value) is int and 0 <= value <= (
+                UINT32_MAX if f.name in SEED_FIELDS else INT32_MAX), (f.name, value)
+        else:
+            assert type(value) is type(default), (f.name, value)
+    assert 0.0 <= config.gamma <= 1.0 and 0.0 < config.tau <= 1.0
+    assert config.batch_size <= config.buffer_size and 1 <= config.learning_starts <= config.buffer_size
+    assert config.total_steps >= 1 and 1 <= config.n_step <= config.buffer_size
+    assert Config.from_dict(config.to_dict()) == config
+    assert Config.from_dict(json.loads(json.dumps(config.to_dict(), allow_nan=False))) == config
+    assert Config.from_dict(tomllib.loads(config.to_toml())) == config
+
+
 def _check_valid(config: Config) -> None:
     """What train() checks before it builds anything: the environment and the sizes."""
     try:
@@ -87,6 +111,7 @@ def test_from_dict_either_validates_or_names_the_field(changes):
     if isinstance(result, str):
         _check_error(result, changes)
     else:
+        _check_parsed(result)
         _check_valid(result)
 
 
@@ -127,6 +152,7 @@ def test_toml_either_validates_or_names_the_field(tmp_path_factory, changes):
             assert isinstance(_classify(values), str)  # the same verdict as from a dict
         return
     assert config == _classify(values)
+    _check_parsed(config)
     _check_valid(config)
 
 
@@ -136,9 +162,11 @@ def test_garbage_toml_names_the_file(tmp_path_factory, data):
     path = tmp_path_factory.mktemp("toml") / "c.toml"
     path.write_bytes(data)
     try:
-        Config.from_toml(path)
+        config = Config.from_toml(path)
     except ValueError as e:
         assert "\n" not in str(e) and str(path) in str(e)
+    else:  # e.g. an empty or comment-only file: the defaults
+        _check_parsed(config)
 
 
 def test_unreadable_config_files(tmp_path):
