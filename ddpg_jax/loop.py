@@ -44,6 +44,7 @@ from ddpg_jax.train_step import (
     LOSS_FIELDS,
     TrainStep,
     host_transition,
+    jit_train_step,
     train_step_for,
 )
 
@@ -135,7 +136,7 @@ class _Run:
         else:
             self.state, self.action, self.obs = start.state, start.action, start.obs
             self.c, self.last_saved = start.counters, start.path
-        self.step_fn = jax.jit(ts.step, donate_argnums=0)
+        self.step_fn = jit_train_step(ts)
         self.first_action = jax.jit(ts.first_action, donate_argnums=0)
         self.act = jax.jit(ts.agent.act)
         self.eval_seconds = 0.0

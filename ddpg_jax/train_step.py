@@ -4,8 +4,8 @@
 ``step(state, transition, policy_obs)`` adds the transition the environment just
 produced, samples a batch and updates the agent (once the buffer holds
 ``learning_starts`` ready items), sets the sampled items' priorities (prioritized
-replay), and picks the next exploratory action. The host loop jits it once per run; an
-on-device loop can use it as the body of a ``lax.scan``.
+replay), and picks the next exploratory action. The host loop jits it once per run
+(``jit_train_step``); an on-device loop can use it as the body of a ``lax.scan``.
 
 The host loop calls it with numpy arrays (``host_transition``): measured against packing
 the seven arrays into one flat vector (``experiments/bench/train_speed.py``), the pytree
@@ -288,6 +288,13 @@ def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32
     """
     agent = make_agent(config, obs_dim, act_dim, dtype)
     return make_train_step(agent, make_buffer(config, dtype), make_noise(config, act_dim), config)
+
+
+def jit_train_step(ts: TrainStep) -> Callable[..., tuple[TrainState, jax.Array, StepInfo]]:
+    """``ts.step`` jitted as the host loop runs it: one compile per run, the state donated
+    (so the buffer is updated in place, not copied). Call it with the same argument types
+    every step (``host_transition``), and nothing recompiles after the first call."""
+    return jax.jit(ts.step, donate_argnums=0)
 
 
 def host_transition(obs, action, reward, next_obs, terminated, truncated,

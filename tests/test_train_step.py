@@ -7,7 +7,7 @@ import pytest
 from stepping import host_call
 
 from ddpg_jax.config import Config
-from ddpg_jax.train_step import EnvTransition, train_step_for
+from ddpg_jax.train_step import EnvTransition, host_transition, jit_train_step, train_step_for
 
 SMALL = dict(hidden_sizes=(16, 16), batch_size=8, buffer_size=64, learning_starts=8)
 
@@ -25,30 +25,44 @@ def _packed(host, rng, terminated=0.0, truncated=0.0):
 
 
 def test_no_recompilation_after_first_step(caplog):
+    """The step the host loop jits (``jit_train_step``), called as the loop calls it (the
+    state from the jitted init and first action, then ``host_transition`` of the
+    environment's Python floats and bools), compiles once: nothing recompiles through the
+    warm-up, the start of learning, episode ends of both kinds and the buffer's wrap."""
     cfg = Config(**{**SMALL, "learning_starts": 4}, warmup_steps=3)
-    ts, host = _parts(cfg)
-    step = jax.jit(host.step, donate_argnums=0)
-    state = ts.init(jax.random.PRNGKey(0))
+    ts = train_step_for(cfg, 3, 1)
+    step = jit_train_step(ts)
     rng = np.random.default_rng(0)
-    state, *_ = step(state, _packed(host, rng))
+    state = jax.jit(ts.init)(jax.random.PRNGKey(0))
+    state, action, _ = jax.jit(ts.first_action, donate_argnums=0)(state, rng.normal(size=3))
+
+    def env_step(state, action, t):
+        obs, next_obs = rng.normal(size=3), rng.normal(size=3)
+        terminated, truncated = t % 17 == 16, t % 23 == 22
+        policy_obs = rng.normal(size=3) if terminated or truncated else next_obs
+        transition = host_transition(obs, np.asarray(action), float(rng.normal()), next_obs,
+                                     terminated, truncated)
+        return step(state, transition, np.asarray(policy_obs, np.float32))
+
+    state, action, _ = env_step(state, action, 0)
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
         caplog.clear()
-        # Warm-up, learning start, episode ends of both kinds, buffer wrap-around.
-        for t in range(100):
-            state, action, info = step(state, _packed(host, rng, t % 17 == 0, t % 23 == 0))
+        for t in range(1, 101):
+            state, action, info = env_step(state, action, t)
         jax.block_until_ready(state)
     compiles = [r.getMessage() for r in caplog.records if "ompil" in r.getMessage()]
     assert compiles == []
     assert step._cache_size() == 1
     assert int(state.agent.step) == 101 - 4 + 1  # updates from the 4th transition on
+    assert int(state.env_steps) == 101
 
 
 def test_buffer_is_donated_not_copied():
     ts, host = _parts(Config(**SMALL))
-    step = jax.jit(host.step, donate_argnums=0)
+    step = jit_train_step(ts)  # as the host loop jits it
     state = ts.init(jax.random.PRNGKey(0))
     old_obs = state.buffer.data.obs
-    state, *_ = step(state, _packed(host, np.random.default_rng(0)))
+    state, *_ = step(state, *_packed(host, np.random.default_rng(0)))
     assert old_obs.is_deleted()
 
 
