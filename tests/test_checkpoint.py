@@ -1,7 +1,10 @@
 """Checkpoint files: round trip, atomic writes, and every kind of bad file failing with
 one clear line (truncated, corrupt, crafted pickle payloads, another config, an unknown
 version), never a half-loaded state. Also the metrics files' rewind and the
-environment snapshots a checkpoint carries."""
+environment snapshots a checkpoint carries.
+
+Covers: ddpg_jax/atomic.py, ddpg_jax/runlog.py
+"""
 
 import io
 import json

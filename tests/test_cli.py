@@ -1,4 +1,8 @@
-"""The command line, run as a user runs it: in a subprocess."""
+"""The command line, run as a user runs it: in a subprocess.
+
+Covers: ddpg_jax/cli/__main__.py, ddpg_jax/cli/args.py, ddpg_jax/cli/runs.py
+Covers: ddpg_jax/cli/train.py, ddpg_jax/info.py, ddpg_jax/lazy.py
+"""
 
 import json
 import subprocess

@@ -6,6 +6,8 @@ the ±2 of Pendulum itself), and 1 000-step smoke runs of MountainCarContinuous-
 of BipedalWalker-v3 and HalfCheetah-v5 where their extras are installed (``pip install
 -e ".[box2d]"`` / ``".[mujoco]"``). A smoke run checks only that training runs and its
 losses and evaluation are finite.
+
+Covers: ddpg_jax/envs/gym_env.py
 """
 
 import json

@@ -1,3 +1,9 @@
+"""Deterministic evaluation, convergence steps, videos, and the memory checks of an
+evaluation.
+
+Covers: ddpg_jax/evaluation.py, ddpg_jax/resources.py
+"""
+
 import numpy as np
 import pytest
 

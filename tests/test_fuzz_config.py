@@ -1,7 +1,10 @@
 """Fuzzed configs: values and types of every kind (NaN, inf, negative, zero, huge, wrong
 types, unknown keys), from a dict, a TOML file and the command line. Every case either
 trains or ends with one line naming the field; none ends in a traceback from inside JAX
-or Gymnasium."""
+or Gymnasium.
+
+Covers: ddpg_jax/config.py
+"""
 
 import dataclasses
 import json

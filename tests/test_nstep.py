@@ -4,6 +4,9 @@ Random streams mix terminated and truncated episode ends and are written into a 
 ring, unfilled, exactly full, and wrapped several times. For every stored slot the
 brute force walks the stream forward from that step: up to n rewards, stopping after an
 episode end; the item is ready when it has n steps or hit an end.
+
+Covers: ddpg_jax/replay/__init__.py, ddpg_jax/replay/base.py, ddpg_jax/replay/buffer.py
+Covers: ddpg_jax/replay/uniform.py
 """
 
 import functools

@@ -10,6 +10,8 @@ the first updates and within 1e-3 (relative) over a whole short run (measured ov
 In float64 the whole run, final parameters included, is within 1e-6 (measured: 2e-15 in
 the losses, 8e-14 in the parameters): the gap is float32's rounding, not a difference of
 semantics. Everything the host driver does (segments, interrupts, resume) is bitwise.
+
+Covers: ddpg_jax/ondevice/batch.py, ddpg_jax/ondevice/driver.py, ddpg_jax/ondevice/scan.py
 """
 
 import json

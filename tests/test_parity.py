@@ -5,6 +5,9 @@ use (64, 64): in float32 the default networks are chaotic over that many updates
 float32 against torch float64 alone drifts to ~0.25 after 500), so no two float32
 implementations can agree there to 1e-4; (64, 64) stays well-conditioned. The training
 runs use (64, 64) to keep the test short.
+
+Covers: ddpg_jax/parity/metrics.py, ddpg_jax/parity/report.py, ddpg_jax/parity/training.py
+Covers: ddpg_jax/parity/updates.py
 """
 
 import json

@@ -1,4 +1,7 @@
-"""The README's "From Python" example runs as written."""
+"""The README's "From Python" example runs as written.
+
+Covers: ddpg_jax/__init__.py
+"""
 
 import os
 import re

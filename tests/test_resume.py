@@ -6,6 +6,8 @@ checkpoint, and bad checkpoints or metrics files refused with one line.
 episodes.csv and eval.json, and ends with the same parameters, optimizer states, buffer
 and keys, as one that never stopped. Runs are small (32-32 networks, ~1 200 steps) so
 the whole file takes seconds; the 6 000-step default-size comparison is in the README.
+
+Covers: ddpg_jax/console.py
 """
 
 import json

@@ -1,6 +1,10 @@
 """Sweeps: the sweep file's checks, the storage URL's password, exactly-once trials across
 worker processes (SQLite, and PostgreSQL where a server is given), a killed worker, a
-failing trial, and a small sweep end to end with its report."""
+failing trial, and a small sweep end to end with its report.
+
+Covers: ddpg_jax/cli/sweep.py, ddpg_jax/sweep/report.py, ddpg_jax/sweep/spec.py
+Covers: ddpg_jax/sweep/storage.py, ddpg_jax/sweep/study.py, ddpg_jax/sweep/worker.py
+"""
 
 from __future__ import annotations
 

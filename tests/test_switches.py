@@ -4,6 +4,8 @@ With every switch off the update traces the plain DDPG ops (the golden runs pin 
 here each switch is checked on its own: the config's errors, TD3's target (smaller of two
 target critics, smoothed target action), the policy delay's skipped steps, dropout only
 where a key is given, layer norms in the critic, and the optimizer's chain.
+
+Covers: ddpg_jax/optim.py
 """
 
 import re

@@ -1,4 +1,9 @@
-"""The PyTorch reference on its own, and its conversion to and from the JAX agent."""
+"""The PyTorch reference on its own, and its conversion to and from the JAX agent.
+
+Covers: ddpg_jax/torch_ref/convert.py, ddpg_jax/torch_ref/ddpg.py
+Covers: ddpg_jax/torch_ref/networks.py, ddpg_jax/torch_ref/noise.py
+Covers: ddpg_jax/torch_ref/train.py
+"""
 
 import os
 

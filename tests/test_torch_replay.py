@@ -8,6 +8,8 @@ must agree on which slots are ready and on every ready slot's n-step item. The t
 as the JAX sum tree from the same uniforms, and give the same weights and ``p^α``.
 Everything runs in float64 (``jax.enable_x64``) so that the comparison is exact up to
 the order of a few additions.
+
+Covers: ddpg_jax/torch_ref/replay.py
 """
 
 import functools
