@@ -10,6 +10,7 @@ Covers: ddpg_jax/parity/metrics.py, ddpg_jax/parity/report.py, ddpg_jax/parity/t
 Covers: ddpg_jax/parity/updates.py
 """
 
+import dataclasses
 import json
 import os
 
@@ -74,8 +75,11 @@ def test_one_update_float64():
 # float32 over 500 updates: both sides' float32 kernels are compiled for the host's
 # instruction set, so their rounding differs by CPU, and 500 updates amplify it: under
 # 1e-4 on an Intel Xeon, 6.0e-3 (SMALL) and 1.1e-3 (SMALL with 3-step returns) on an AMD
-# EPYC. The bound after 500 updates is 1e-2 in float32; the strict check is float64's.
-FLOAT32_AFTER_500 = 1e-2
+# EPYC. On the EPYC under XLA settings that change the kernels (--xla_cpu_max_isa=AVX or
+# SSE4_2, --xla_cpu_enable_fast_math, --xla_cpu_use_onednn), SMALL stayed in 6.0e-3 to
+# 6.6e-3 and the 3-step variant in 3e-6 to 1.1e-3, with 0 and 1 update under 5e-7. The
+# bound after 500 updates is 3e-2, 4.5 times the largest; the strict check is float64's.
+FLOAT32_AFTER_500 = 3e-2
 
 
 def within(report, steps: int, tolerance: float) -> bool:
@@ -89,8 +93,11 @@ def within(report, steps: int, tolerance: float) -> bool:
 @pytest.mark.slow
 def test_500_updates(dtype, tolerance):
     report = parity.compare_updates(SMALL, steps=500, dtype=dtype)
-    assert within(report, 500, tolerance), parity.format_updates(report)
-    assert report.ok or dtype == "float32"  # float64 meets parity.TOLERANCES throughout
+    # The whole report (every row at every stage, and the slots drawn) within bounds: in
+    # float64 parity.TOLERANCES throughout (``tolerance`` is its "many"); in float32 those
+    # at 0 and 1 update, and after 500 FLOAT32_AFTER_500 for the "many" of 1e-4 (above).
+    bounded = dataclasses.replace(report, tolerances={**report.tolerances, 500: tolerance})
+    assert bounded.ok, parity.format_updates(bounded)
 
 
 @pytest.mark.slow
