@@ -51,7 +51,7 @@ GOLDEN = Path(__file__).with_name("golden") / "float64.json"
 # The largest relative difference each case may show (see the module docstring).
 TOLERANCES = {"default": 1e-10, "per_nstep3": 1e-7, "td3": 1e-10}
 SEED = 0
-# Short runs: 400 env steps (two Pendulum episodes, 273 updates), the losses every 50 steps,
+# Short runs: 400 env steps (two Pendulum episodes, about 270 updates), the losses every 50 steps,
 # one evaluation at the end; otherwise the default config.
 BASE = {"total_steps": 400, "log_every": 50, "eval_every": 0, "checkpoint_every": 0}
 CASES = {
