@@ -5,6 +5,8 @@ exit, and no traceback; output paths are checked before the work starts.
 A read-only file system is simulated (the tests may run as root, for whom permissions
 do not apply): ``os.open`` with a write flag and ``os.mkdir`` fail with ``EROFS`` below
 one directory.
+
+Covers: ddpg_jax/run_evaluation.py
 """
 
 import errno

@@ -5,6 +5,8 @@ A unit is a top-level module or subpackage of ``ddpg_jax``; imports inside one u
 its own business. Imports under ``if TYPE_CHECKING:`` are annotations only and make no
 arrow. ``from ddpg_jax import NAME`` is an arrow to the module that defines NAME (the
 package's lazy exports) or to the submodule NAME.
+
+Covers: ddpg_jax/errors.py
 """
 
 from __future__ import annotations

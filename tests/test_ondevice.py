@@ -12,6 +12,7 @@ the losses, 8e-14 in the parameters): the gap is float32's rounding, not a diffe
 semantics. Everything the host driver does (segments, interrupts, resume) is bitwise.
 
 Covers: ddpg_jax/ondevice/batch.py, ddpg_jax/ondevice/driver.py, ddpg_jax/ondevice/scan.py
+Covers: ddpg_jax/cli/values.py, ddpg_jax/seed_ranges.py
 """
 
 import json

@@ -1,5 +1,8 @@
 """Pendulum from its rendered frames (``--pixels``): the observation, the shared encoder,
-and a short run through the host loop."""
+and a short run through the host loop.
+
+Covers: ddpg_jax/pixel_format.py
+"""
 
 import json
 import math

@@ -5,6 +5,8 @@ the counts with ``p^α / Σ p^α`` by a chi-square test (p > 0.001), at sampling
 and 1 (not tuned). "iid" draws batches of one, which makes the counts exactly
 multinomial; "stratified" draws the real batches of 128, whose counts vary less than a
 multinomial's, so there the chi-square test is conservative.
+
+Covers: ddpg_jax/replay_settings.py
 """
 
 import functools

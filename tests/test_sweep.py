@@ -4,6 +4,7 @@ failing trial, and a small sweep end to end with its report.
 
 Covers: ddpg_jax/cli/sweep.py, ddpg_jax/sweep/report.py, ddpg_jax/sweep/spec.py
 Covers: ddpg_jax/sweep/storage.py, ddpg_jax/sweep/study.py, ddpg_jax/sweep/worker.py
+Covers: ddpg_jax/sweep/layout.py
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 The outage is made by a TCP relay of the test's own in front of the PostgreSQL server:
 stopping the relay cuts this sweep's connections and refuses new ones, and nobody else's.
+
+Covers: ddpg_jax/sweep/retry.py
 """
 
 from __future__ import annotations

@@ -1,5 +1,8 @@
 """A sweep keeps its storage's password: never on a worker's command line, never in a
-file, report or line it writes (PostgreSQL where a server is given)."""
+file, report or line it writes (PostgreSQL where a server is given).
+
+Covers: ddpg_jax/sweep/children.py
+"""
 
 from __future__ import annotations
 
