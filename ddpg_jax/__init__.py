@@ -24,7 +24,7 @@ _EXPORTS = {
     "train": "ddpg_jax.loop",
     "TrainingDiverged": "ddpg_jax.console",
     "TrainingInterrupted": "ddpg_jax.console",
-    "load_run": "ddpg_jax.resume",
+    "load_run": "ddpg_jax.run",
     "evaluate": "ddpg_jax.evaluation",
     "render_video": "ddpg_jax.evaluation",
     "plot_runs": "ddpg_jax.plotting",

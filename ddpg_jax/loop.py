@@ -5,47 +5,48 @@ transition, learns, and returns the next action. The loop steps the environment
 (``envs.step_env``), writes metrics, evaluates, and keeps the run recoverable:
 
 - every ``checkpoint_every`` steps, at the end, and on SIGINT/SIGTERM it writes a
-  checkpoint (``resume.save_point``) of everything that determines the rest of the run;
-- ``train(..., resume=True)`` continues from the newest checkpoint (``resume.resume_point``
-  checks it and cuts the metrics files back to it), so that a stopped and resumed run
-  writes the same files and parameters, bit for bit, as one that never stopped;
+  checkpoint (``run.save_payload``) of everything that determines the rest of the run;
+- ``train(..., resume=True)`` continues from the newest checkpoint (``run.read_point``
+  checks it under the one resume rule, ``run.commit_point`` cuts the metrics files back to
+  it), so that a stopped and resumed run writes the same files and parameters, bit for
+  bit, as one that never stopped;
 - the device state records the first step at which a loss or the action went
-  non-finite; the loop reads it (with a check of the parameters) where it syncs anyway,
-  at logging, evaluation and checkpoint points, and stops before a bad state is saved.
+  non-finite; the loop reads it (``run.check_health``, with a check of the parameters)
+  where it syncs anyway, at logging, evaluation and checkpoint points, and stops before a
+  bad state is saved.
+
+The run directory, its files and the checkpoint payload are the ``run`` package's, shared
+with the on-device loop.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.atomic import write_atomic
 from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress, StopSignals, TrainingDiverged, TrainingInterrupted
-from ddpg_jax.envs import EnvSpec, EnvStep, can_snapshot_mid_episode, make_env, step_env
-from ddpg_jax.evaluation import convergence_step, evaluate
-from ddpg_jax.plotting import plot_runs
+from ddpg_jax.envs import EnvSpec, EnvStep, can_snapshot_mid_episode, env_snapshot, make_env, step_env
+from ddpg_jax.evaluation import evaluate
 from ddpg_jax.resources import check_resources
-from ddpg_jax.resume import Counters, ResumePoint, non_finite_parts, resume_point, save_point
-from ddpg_jax.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
+from ddpg_jax.run.files import write_config, write_outputs
+from ddpg_jax.run.health import check_health
+from ddpg_jax.run.payload import GYMNASIUM, Counters, save_payload, template
+from ddpg_jax.run.resume import ResumePoint, commit_point, read_point, restore_gym_env
+from ddpg_jax.run.rule import check_not_finished
+from ddpg_jax.run.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog
 from ddpg_jax.tracking import check_track, make_tracker
-from ddpg_jax.train_step import (
-    HEALTH_FIELDS,
-    LOSS_FIELDS,
-    TrainStep,
-    host_transition,
-    train_step_for,
-)
+from ddpg_jax.train_step import LOSS_FIELDS, TrainStep, host_transition, train_step_for
 
 
 def train(
@@ -71,7 +72,7 @@ def train(
       overwrite: replace an earlier run's files in ``run_dir`` (never those of a run that
         is still going: the run directory's lock refuses it).
       resume: continue the run in ``run_dir`` from its newest checkpoint; ``config`` may
-        differ from the run's only in ``resume.RESUME_MUTABLE`` (e.g. a larger
+        differ from the run's only in ``run.RESUME_MUTABLE`` (e.g. a larger
         ``total_steps``).
       progress: show a progress bar (default: when stderr is a terminal).
       quiet: print nothing (not even the per-evaluation lines).
@@ -83,7 +84,7 @@ def train(
 
     Raises:
       ValueError: a bad config, run directory or checkpoint (``CheckpointError``), or a
-        run directory another process is writing (``rundir.RunDirBusy``).
+        run directory another process is writing (``run.RunDirBusy``).
       TrainingInterrupted: SIGINT/SIGTERM; the checkpoint was written first.
       TrainingDiverged: a non-finite loss, action or parameter; the newest checkpoint is
         the last good one.
@@ -98,10 +99,10 @@ def train(
         ts = train_step_for(config, spec.obs_dim, spec.act_dim)
         with lock_run_dir(run_dir, create=not resume):  # held until the last file is written
             if resume:
-                start = resume_point(run_dir, config, ts, spec, env)
+                start = _resume_point(run_dir, config, ts, spec, env)
             else:
                 run_dir, start = prepare_run_dir(run_dir, overwrite), None
-            write_atomic(run_dir / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
+            write_config(run_dir, config)
             if progress is None:
                 progress = sys.stderr.isatty() and not quiet
             run = _Run(config, env, spec, ts, run_dir, start, Progress(
@@ -109,6 +110,17 @@ def train(
             return run.train()
     finally:
         env.close()
+
+
+def _resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSpec, env) -> ResumePoint:
+    """The checked newest checkpoint of ``run_dir``, ``env`` put where it was; then (every
+    check passed) the metrics files cut back to it. A run that stopped after its last
+    checkpoint, in its final evaluation or outputs, resumes to finish them."""
+    point = read_point(run_dir, config, template(ts, spec.obs_dim, spec.act_dim), GYMNASIUM)
+    restore_gym_env(point, env, config.seed)
+    check_not_finished([run_dir], config.total_steps, point.counters.step, run_dir)
+    commit_point(run_dir, point)
+    return point
 
 
 def _advance(step_fn, state, obs: np.ndarray, action: np.ndarray, out: EnvStep):
@@ -133,7 +145,8 @@ class _Run:
             self.action, self.obs = None, None
             self.c, self.last_saved = Counters(), None
         else:
-            self.state, self.action, self.obs = start.state, start.action, start.obs
+            self.state = jax.device_put(start.tree["state"])
+            self.action, self.obs = jnp.asarray(start.tree["action"]), start.tree["obs"]
             self.c, self.last_saved = start.counters, start.path
         self.step_fn = jax.jit(ts.step, donate_argnums=0)
         self.first_action = jax.jit(ts.first_action, donate_argnums=0)
@@ -255,42 +268,23 @@ class _Run:
     def check_health(self, step: int) -> None:
         """Raises TrainingDiverged if anything went non-finite (a host sync: call it only
         where the loop syncs anyway)."""
-        state = self.state
-        first = {k: int(v) for k, v in zip(HEALTH_FIELDS, np.asarray(state.health), strict=True) if v}
-        if first:
-            name = min(first, key=first.get)
-            where, what = first[name], f"{name} is non-finite"
-        else:
-            bad = non_finite_parts(state)  # cheap at this rate
-            if not bad:
-                return
-            where, what = step, f"{bad[0]} hold non-finite values (found at the check)"
-        self.log.flush()
-        kept = (f"the last good checkpoint is {self.last_saved}" if self.last_saved
-                else "no checkpoint was written")
-        raise TrainingDiverged(
-            f"step {where}: {what}; training stopped, {kept} "
-            "(a smaller actor_lr / critic_lr usually helps)"
-        )
+        try:
+            check_health(self.state, step, self.last_saved)
+        except TrainingDiverged:
+            self.log.flush()
+            raise
 
     def save(self, at_episode_start: bool) -> None:
         self.log.sync()  # the checkpoint vouches for these bytes
         counters = dataclasses.replace(self.c, train_seconds=self.c.train_seconds + self.elapsed())
-        self.last_saved = save_point(
-            self.ckpt_dir, self.config, self.state, self.action, self.obs, counters, self.env,
-            self.reset_rng if at_episode_start else None, self.log.position(),
-        )
+        tree = {"state": self.state, "action": self.action, "obs": self.obs}
+        snapshot = env_snapshot(self.env, self.reset_rng if at_episode_start else None)
+        self.last_saved = save_payload(self.ckpt_dir, self.config, tree, counters, snapshot,
+                                       self.log.position())
 
     def write_outputs(self, seconds: float, loop_eval_seconds: float) -> dict[str, Any]:
         """``eval.json``, ``rewards.png`` and ``timing.json``; returns the result of ``train``."""
-        c, run_dir = self.c, self.run_dir
-        final = dict(c.evals[-1])
-        final["convergence_step"] = convergence_step(
-            [e["step"] for e in c.evals], [e["mean_return"] for e in c.evals]
-        )
-        final["best_mean_return"] = max(e["mean_return"] for e in c.evals)
-        write_atomic(run_dir / "eval.json", json.dumps(final, indent=2, allow_nan=False) + "\n")
-        plot_runs([run_dir], run_dir / "rewards.png")
+        c = self.c
         steady = seconds - loop_eval_seconds - self.first_step_seconds
         steps = c.step - self.start_step
         timing = {
@@ -302,5 +296,5 @@ class _Run:
             "note": "steps_per_second: env steps/s of the loop after the first (compiling) step, "
                     "evaluations excluded; of the last part only when the run was resumed",
         }
-        write_atomic(run_dir / "timing.json", json.dumps(timing, indent=2, allow_nan=False) + "\n")
-        return {**final, "steps_per_second": timing["steps_per_second"], "run_dir": str(run_dir)}
+        final = write_outputs(self.run_dir, c.evals[-1], c.evals, timing)
+        return {**final, "steps_per_second": timing["steps_per_second"], "run_dir": str(self.run_dir)}

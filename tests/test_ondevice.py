@@ -31,7 +31,7 @@ from ddpg_jax.hyperparams import stack_hyperparams
 from ddpg_jax.ondevice import make_runner, seed_keys, train, train_many
 from ddpg_jax.ondevice.batch import check_batch, check_memory, combinations, parse_seeds
 from ddpg_jax.ondevice.driver import resume_batch, train_runs
-from ddpg_jax.resume import load_run
+from ddpg_jax.run import load_run
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.train_step import train_step_for
 
@@ -274,7 +274,7 @@ def test_two_seeds_learn_in_5000_steps():
 
 def test_a_batch_into_a_run_directory_another_process_writes_is_refused(tmp_path):
     """The on-device driver takes each run directory's lock, as train does."""
-    from ddpg_jax.rundir import RunDirBusy, lock_run_dir
+    from ddpg_jax.run.rundir import RunDirBusy, lock_run_dir
 
     config = Config(hidden_sizes=(8,), total_steps=50, eval_every=0, eval_episodes=1)
     with lock_run_dir(tmp_path / "seed1", create=True):

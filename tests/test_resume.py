@@ -27,7 +27,7 @@ from ddpg_jax.cli import main
 from ddpg_jax.config import Config
 from ddpg_jax.evaluation import evaluate
 from ddpg_jax.loop import train
-from ddpg_jax.resume import load_run
+from ddpg_jax.run import load_run
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 TOTAL = 1200

@@ -19,7 +19,7 @@ import pytest
 import ddpg_jax
 from ddpg_jax.config import Config
 from ddpg_jax.loop import train
-from ddpg_jax.rundir import LOCK_FILE, RunDirBusy, lock_run_dir
+from ddpg_jax.run.rundir import LOCK_FILE, RunDirBusy, lock_run_dir
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 TOTAL = 600

@@ -35,8 +35,8 @@ def _evaluate(argv: list[str]) -> int:
     from ddpg_jax.envs import make_env
     from ddpg_jax.evaluation import evaluate, render_video
     from ddpg_jax.resources import check_eval_resources
-    from ddpg_jax.resume import load_run
-    from ddpg_jax.rundir import CHECKPOINT_DIR
+    from ddpg_jax.run import load_run
+    from ddpg_jax.run.rundir import CHECKPOINT_DIR
 
     compile_cache.enable(args.compile_cache)
     config, ts, state = load_run(args.run_dir, args.checkpoint)

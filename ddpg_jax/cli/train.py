@@ -21,7 +21,7 @@ def _train(argv: list[str]) -> int:
     if known.resume and known.config:
         raise ValueError("--resume continues a run with its own config; allowed: no --config")
     if known.resume:
-        from ddpg_jax.resume import resume_config
+        from ddpg_jax.run import resume_config
 
         base = resume_config(known.resume)
     else:
@@ -47,7 +47,7 @@ def _train(argv: list[str]) -> int:
         TrainingInterrupted,
         train,
     )
-    from ddpg_jax.rundir import default_run_dir
+    from ddpg_jax.run.rundir import default_run_dir
 
     try:
         result = train(
@@ -142,7 +142,7 @@ def _train_on_device(argv: list[str]) -> int:
 def _stopped_at_once(run_dir: Path) -> str:
     """The line for a run stopped by a second signal: where it can be resumed from."""
     from ddpg_jax.checkpoint import list_checkpoints
-    from ddpg_jax.rundir import CHECKPOINT_DIR
+    from ddpg_jax.run.rundir import CHECKPOINT_DIR
 
     found = list_checkpoints(Path(run_dir) / CHECKPOINT_DIR)
     if not found:

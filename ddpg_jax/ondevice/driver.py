@@ -41,14 +41,14 @@ from ddpg_jax.checkpoint import (
 )
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress, StopSignals, TrainingDiverged, TrainingInterrupted
-from ddpg_jax.envs import EnvSpec, PendulumState
+from ddpg_jax.envs import PendulumState
 from ddpg_jax.evaluation import convergence_step, evaluate
 from ddpg_jax.ondevice.batch import check_batch, check_memory, stacked_hyperparams
 from ddpg_jax.ondevice.scan import Carry, make_runner, runs_sharding, seed_keys, segments
 from ddpg_jax.plotting import plot_runs
 from ddpg_jax.resources import available_memory
-from ddpg_jax.resume import template
-from ddpg_jax.rundir import CHECKPOINT_DIR, lock_run_dir, prepare_run_dir
+from ddpg_jax.run.payload import template
+from ddpg_jax.run.rundir import CHECKPOINT_DIR, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog, read_metrics, rewind
 from ddpg_jax.train_step import HEALTH_FIELDS, LOSS_FIELDS
 
@@ -74,7 +74,7 @@ def _template(runner) -> dict[str, Any]:
     """The checkpointed pytree, the host loop's (``resume.template``): the state, the next
     action and the observation it is for."""
     env = runner.env
-    return template(runner.ts, EnvSpec(env.obs_dim, env.act_dim, env.action_low, env.action_high))
+    return template(runner.ts, env.obs_dim, env.act_dim)
 
 
 def resume_batch(root: str | Path, total_steps: int | None = None) -> tuple[list[Config], list[str]]:

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.resume import load_run
+from ddpg_jax.run import load_run
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import bootstrap_ci, first_step_at_or_above, iqm, iqm_curve_band
 
