@@ -94,12 +94,20 @@ def _train_on_device(argv: list[str]) -> int:
               "continues a batch; --run-dir ROOT (default runs/ondevice-ENV_ID). Only "
               "Pendulum-v1. Config flags:\n")
     if known.resume:
+        mutable = argparse.ArgumentParser(add_help=False)  # run.RESUME_MUTABLE, and progress
+        mutable.add_argument("--checkpoint-every", type=int, default=None)
+        mutable.add_argument("--keep-checkpoints", type=int, default=None)
+        mutable.add_argument("--no-progress", action="store_true")
+        changes, rest = mutable.parse_known_args(rest)
         if rest or known.seeds or known.config or any(getattr(known, n) for n in HYPER_FIELDS):
             raise ValueError("--on-device --resume continues a batch with its own configs; "
-                             "allowed: --total-steps and --no-progress only")
+                             "allowed: --total-steps, --checkpoint-every, --keep-checkpoints "
+                             "and --no-progress only")
         from ddpg_jax.ondevice.driver import resume_batch
 
-        configs, names = resume_batch(known.resume, known.total_steps)
+        configs, names = resume_batch(known.resume, known.total_steps,
+                                      checkpoint_every=changes.checkpoint_every,
+                                      keep_checkpoints=changes.keep_checkpoints)
         root, progress, overwrite = known.resume, True, False
     else:
         values = {n: parse_values(n, getattr(known, n)) for n in HYPER_FIELDS if getattr(known, n)}

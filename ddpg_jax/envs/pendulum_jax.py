@@ -14,6 +14,10 @@ accumulates turns.
 
 The step is written for one environment; ``vmap`` it for many. There is no automatic reset:
 the caller resets where ``truncated`` says the episode ended.
+
+``make_pendulum_env`` is the same environment behind the loops' interface
+(``jax_env.JaxEnv``), with Gymnasium's evaluation starts and Pendulum's extra evaluation
+metrics (``EXTRA_METRICS``), which the host loop's evaluation records too.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ddpg_jax.envs.jax_env import JaxEnv, JaxEnvSpec
+
 MAX_SPEED = 8.0
 MAX_TORQUE = 2.0
 DT = 0.05
@@ -33,6 +39,7 @@ LENGTH = 1.0
 MAX_EPISODE_STEPS = 200
 START_THETA = math.pi  # reset draws θ ~ U(-START_THETA, START_THETA)
 START_THETADOT = 1.0  # and θ̇ ~ U(-START_THETADOT, START_THETADOT)
+UPRIGHT_RAD = math.pi / 18  # 10°: "upright" for the evaluation's upright share
 
 # 2π split Cody-Waite style: the high part has few mantissa bits, so k · _TWO_PI_HI is exact
 # and x - k · _TWO_PI_HI loses nothing. In float32 a plain (x + π) % 2π - π rounds x + π
@@ -191,3 +198,43 @@ def make_pendulum(
         action_high=np.full((1,), MAX_TORQUE, dtype),
         max_episode_steps=max_episode_steps,
     )
+
+
+def _upright(obs, action, xp):
+    """1 where |θ| < 10° in the state the action is taken in (θ from ``[cos θ, sin θ, θ̇]``)."""
+    return xp.abs(xp.arctan2(obs[..., 1], obs[..., 0])) < UPRIGHT_RAD
+
+
+def _abs_torque(obs, action, xp):
+    """|torque| as applied (N·m, Pendulum's bounds are ±2)."""
+    return xp.mean(xp.abs(action), axis=-1)
+
+
+# Named ``pendulum_*`` so they are never mistaken for metrics of another task.
+EXTRA_METRICS = {"pendulum_upright_share": _upright, "pendulum_mean_abs_torque": _abs_torque}
+
+
+def eval_starts(episodes: int, eval_seed: int) -> np.ndarray:
+    """``[episodes, 2]`` (θ, θ̇) of Gymnasium's ``reset(seed=eval_seed + i)``, read on the host."""
+    import gymnasium as gym
+
+    env = gym.make("Pendulum-v1")
+    starts = []
+    for i in range(episodes):
+        env.reset(seed=eval_seed + i)
+        starts.append(np.asarray(env.unwrapped.state, np.float64))
+    env.close()
+    return np.stack(starts)
+
+
+def make_pendulum_env(dtype: Any = jnp.float32) -> JaxEnv:
+    """``Pendulum-v1`` (``make_pendulum``) behind the loops' interface, ``jax_env.JaxEnv``."""
+    env = make_pendulum(dtype=dtype)
+    spec = JaxEnvSpec(
+        env_id="Pendulum-v1", obs_dim=env.obs_dim, act_dim=env.act_dim,
+        action_low=env.action_low, action_high=env.action_high,
+        max_episode_steps=env.max_episode_steps, eval_starts=eval_starts,
+        reset_to_start=lambda start: env.reset_to(start[0], start[1]),
+        extra_metrics=EXTRA_METRICS,
+    )
+    return JaxEnv(env.reset, env.step, spec)

@@ -1,4 +1,4 @@
-"""The on-device loop: whole runs under ``lax.scan`` on the JAX Pendulum, many at once.
+"""The on-device loop: whole runs under ``lax.scan`` on a JAX environment, many at once.
 
 - ``scan``: the pure pieces (``make_runner``, ``train``, ``train_many``);
 - ``batch``: the runs of one compiled call (configs from seeds and values, names, memory);
@@ -13,7 +13,6 @@ from ddpg_jax.ondevice.scan import (
     Result,
     StepOut,
     check_env,
-    eval_starts,
     make_runner,
     runs_sharding,
     seed_keys,
@@ -24,5 +23,5 @@ from ddpg_jax.ondevice.scan import (
 
 __all__ = [
     "ENV_KEY_STREAM", "JAX_ENVS", "Carry", "EvalOut", "Result", "StepOut", "check_env",
-    "eval_starts", "make_runner", "runs_sharding", "seed_keys", "segments", "train", "train_many",
+    "make_runner", "runs_sharding", "seed_keys", "segments", "train", "train_many",
 ]

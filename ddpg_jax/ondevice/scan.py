@@ -1,23 +1,26 @@
-"""A whole training run as one compiled call: the JAX Pendulum, ``lax.scan`` over the same
-fused train step as the host loop, and ``vmap`` over runs.
+"""A whole training run as one compiled call: a JAX environment (``envs.JaxEnv``),
+``lax.scan`` over the same fused train step as the host loop, and ``vmap`` over runs.
 
 ``make_runner(config)`` returns the run's pure pieces: ``init(key, hyperparams)`` (network
 init, env reset, first action), ``advance(carry, length)`` (``length`` environment steps:
 scale the action, step, reset at an episode end, ``ts.step``) and ``evaluate(policy)``
-(the ``eval_episodes`` fixed starts, all vmapped, 200 steps, actor without noise).
-``train(config, key)`` strings them together over the run's segments (``segments``) and
-returns the curves as arrays; the host driver (``ondevice.driver``) calls the same pieces
-one segment at a time, so a chunked run equals a one-call run.
+(the ``eval_episodes`` fixed starts of the environment's spec, all vmapped, each episode
+to its end, actor without noise). ``train(config, key)`` strings them together over the
+run's segments (``segments``) and returns the curves as arrays; the host driver
+(``ondevice.driver``) calls the same pieces one segment at a time, so a chunked run
+equals a one-call run.
 
 Seeding: ``ts.init(key)`` with ``key = PRNGKey(seed)``, as the host loop does, so a run's
 network init, noise and sampling keys are the host loop's for the same seed. The
 environment's key is ``fold_in(key, ENV_KEY_STREAM)``; each reset splits it once (the
 first reset included), and ``ts.init`` never sees it.
 
-Episode ends: Pendulum never terminates; its 200-step time limit is a truncation, after
-which the environment resets and the stored transition bootstraps (``stored`` in the train
-step, with ``bootstrap_on_truncation``), exactly as the host loop does. So episodes end at
-the multiples of 200 env steps, which ``train`` uses to gather the episode returns.
+Episode ends: the environment says where an episode ends (``terminated``, or
+``truncated`` at its time limit); the scan then resets it, and the stored transition
+bootstraps on truncation only (``stored`` in the train step, with
+``bootstrap_on_truncation``), exactly as the host loop does. Each step reports whether an
+episode ended there, with its return and length, so the episode records come from the
+done flags, whatever the environment's episodes are like.
 """
 
 from __future__ import annotations
@@ -31,12 +34,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ddpg_jax.config import Config
-from ddpg_jax.envs import Pendulum, PendulumState, make_pendulum
-from ddpg_jax.evaluation import UPRIGHT_RAD
+from ddpg_jax.envs import JAX_ENVS, JaxEnv, make_jax_env
 from ddpg_jax.train_step import EnvTransition, TrainState, TrainStep, train_step_for
 
 ENV_KEY_STREAM = 1  # the environment's key is fold_in(PRNGKey(seed), ENV_KEY_STREAM)
-JAX_ENVS = ("Pendulum-v1",)
 DEFAULT_CHUNK = 1_000  # steps per segment when neither evaluations nor checkpoints set one
 
 
@@ -45,18 +46,21 @@ class Carry(NamedTuple):
 
     train: TrainState
     action: jax.Array  # [act_dim] in [-1, 1]: the action to take next
-    env: PendulumState
+    env: Any  # the environment's state pytree
     obs: jax.Array  # [obs_dim]: the observation ``action`` is for
     env_key: jax.Array  # split at each reset
     ep_return: jax.Array  # []: the current episode's return so far (the run's dtype)
+    ep_len: jax.Array  # [] int32: the current episode's steps so far
 
 
 class StepOut(NamedTuple):
-    """Per environment step: ``done`` (bool), the finished episode's return where done
-    (else 0), the step's losses (zeros before learning starts) and the updates so far."""
+    """Per environment step: ``done`` (bool), the finished episode's return and length
+    where done (else 0), the step's losses (zeros before learning starts) and the updates
+    so far."""
 
     done: jax.Array
     episode_return: jax.Array
+    episode_length: jax.Array
     critic_loss: jax.Array
     actor_loss: jax.Array
     q_mean: jax.Array
@@ -64,26 +68,30 @@ class StepOut(NamedTuple):
 
 
 class EvalOut(NamedTuple):
-    """Per evaluation episode ``[eval_episodes]``: return, mean |torque| and upright share
-    (|θ| < 10° in the state each action is taken in), as ``evaluation.evaluate`` counts them."""
+    """Per evaluation episode ``[eval_episodes]``: return, length (steps to termination or
+    the time limit) and each of the spec's extra metrics (the mean over the episode's
+    steps, as ``evaluation.evaluate`` counts them)."""
 
     returns: jax.Array
-    abs_torque: jax.Array
-    upright: jax.Array
+    lengths: jax.Array
+    extras: dict[str, jax.Array]
 
 
 class Result(NamedTuple):
     """A whole run's curves (vmap puts a runs axis in front of each).
 
-    ``eval_steps [E]`` and ``eval: EvalOut [E, eval_episodes]``; ``episode_returns [N]``
-    of the episodes ending at env steps 200, 400, ...; ``loss_steps [L]`` (multiples of
-    ``log_every``) and ``losses [L, 3]`` (critic loss, actor loss, mean Q at those steps);
-    ``state``, the final ``TrainState``.
+    ``eval_steps [E]`` and ``eval: EvalOut [E, eval_episodes]``; per env step ``[T]``:
+    ``episode_done``, ``episode_returns`` and ``episode_lengths`` (the finished episode's,
+    where done, else 0); ``loss_steps [L]`` (multiples of ``log_every``) and ``losses
+    [L, 3]`` (critic loss, actor loss, mean Q at those steps); ``state``, the final
+    ``TrainState``.
     """
 
     eval_steps: jax.Array
     eval: EvalOut
+    episode_done: jax.Array
     episode_returns: jax.Array
+    episode_lengths: jax.Array
     loss_steps: jax.Array
     losses: jax.Array
     state: TrainState
@@ -94,7 +102,7 @@ class Runner(NamedTuple):
     advance: Any
     evaluate: Any
     ts: TrainStep
-    env: Pendulum
+    env: JaxEnv
 
 
 def check_env(env_id: str, pixels: bool = False) -> None:
@@ -104,25 +112,7 @@ def check_env(env_id: str, pixels: bool = False) -> None:
         raise ValueError("pixels=True is invalid for the on-device loop; allowed: false "
                          "(its JAX environments do not render; pixels train with the host loop)")
     if env_id not in JAX_ENVS:
-        raise ValueError(
-            f"env_id={env_id!r} has no JAX environment for the on-device loop; allowed: "
-            f"{', '.join(map(repr, JAX_ENVS))} (other environments train with the host loop, "
-            "without --on-device)"
-        )
-
-
-def eval_starts(env_id: str, episodes: int, eval_seed: int) -> np.ndarray:
-    """``[episodes, 2]`` (θ, θ̇) of Gymnasium's ``reset(seed=eval_seed + i)``: the fixed
-    starts of ``evaluation.evaluate``, read once on the host."""
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    starts = []
-    for i in range(episodes):
-        env.reset(seed=eval_seed + i)
-        starts.append(np.asarray(env.unwrapped.state, np.float64))
-    env.close()
-    return np.stack(starts)
+        make_jax_env(env_id)  # raises, naming the ids that have one
 
 
 def init_train_state(ts: TrainStep, key: jax.Array, hyperparams: Any = None) -> TrainState:
@@ -131,20 +121,27 @@ def init_train_state(ts: TrainStep, key: jax.Array, hyperparams: Any = None) -> 
     return ts.init(key) if hyperparams is None else ts.init(key, hyperparams)
 
 
-def make_runner(config: Config, env: Pendulum | None = None, dtype: Any = jnp.float32) -> Runner:
+def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.float32) -> Runner:
     """The pure pieces of an on-device run of ``config`` (see the module docstring), in
     ``dtype`` (float32; float64 needs ``jax_enable_x64`` and serves comparisons, e.g. vmap
     against a loop without float32's rounding).
 
+    Args:
+      config: the run's config.
+      env: the JAX environment (default: ``config.env_id``'s, ``envs.make_jax_env``).
+      dtype: as above.
+
     Raises:
       ValueError: ``config.env_id`` has no JAX environment, or ``config.pixels``.
     """
-    check_env(config.env_id, config.pixels)
-    env = env or make_pendulum(dtype=dtype)
-    ts = train_step_for(config, env.obs_dim, env.act_dim, dtype)
-    low = jnp.asarray(env.action_low, dtype)
-    high = jnp.asarray(env.action_high, dtype)
-    starts = eval_starts(config.env_id, config.eval_episodes, config.eval_seed)
+    if env is None:
+        check_env(config.env_id, config.pixels)
+        env = make_jax_env(config.env_id, dtype)
+    spec = env.spec
+    ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype)
+    low = jnp.asarray(spec.action_low, dtype)
+    high = jnp.asarray(spec.action_high, dtype)
+    starts = spec.eval_starts(config.eval_episodes, config.eval_seed)
 
     def scale(action):  # envs.scale_action, in the run's dtype
         return low + (action + 1.0) * 0.5 * (high - low)
@@ -158,7 +155,8 @@ def make_runner(config: Config, env: Pendulum | None = None, dtype: Any = jnp.fl
         train_state = init_train_state(ts, key, hyperparams)
         env_key, env_state, obs = reset(jax.random.fold_in(key, ENV_KEY_STREAM))
         train_state, action, _ = ts.first_action(train_state, obs)
-        return Carry(train_state, action, env_state, obs, env_key, jnp.zeros((), dtype))
+        return Carry(train_state, action, env_state, obs, env_key, jnp.zeros((), dtype),
+                     jnp.zeros((), jnp.int32))
 
     def body(carry: Carry, _):
         env_state, next_obs, reward, terminated, truncated = env.step(carry.env, scale(carry.action))
@@ -170,11 +168,12 @@ def make_runner(config: Config, env: Pendulum | None = None, dtype: Any = jnp.fl
         transition = EnvTransition(carry.obs, carry.action, reward, next_obs, terminated, truncated)
         train_state, action, info = ts.step(carry.train, transition, policy_obs)
         ep_return = carry.ep_return + reward
-        zero = jnp.zeros_like(ep_return)
-        out = StepOut(done, jnp.where(done, ep_return, zero), info.critic_loss, info.actor_loss,
-                      info.q_mean, train_state.agent.step)
+        ep_len = carry.ep_len + 1
+        zero, no_steps = jnp.zeros_like(ep_return), jnp.zeros_like(ep_len)
+        out = StepOut(done, jnp.where(done, ep_return, zero), jnp.where(done, ep_len, no_steps),
+                      info.critic_loss, info.actor_loss, info.q_mean, train_state.agent.step)
         carry = Carry(train_state, action, env_state, policy_obs, env_key,
-                      jnp.where(done, zero, ep_return))
+                      jnp.where(done, zero, ep_return), jnp.where(done, no_steps, ep_len))
         return carry, out
 
     def advance(carry: Carry, length: int) -> tuple[Carry, StepOut]:
@@ -182,23 +181,28 @@ def make_runner(config: Config, env: Pendulum | None = None, dtype: Any = jnp.fl
         return jax.lax.scan(body, carry, None, length=length)
 
     def evaluate(policy) -> EvalOut:
-        """The deterministic evaluation of ``evaluation.evaluate`` on the fixed starts."""
-        states, obs = jax.vmap(env.reset_to)(starts[:, 0], starts[:, 1])
-        episodes = starts.shape[0]
+        """The deterministic evaluation of ``evaluation.evaluate`` on the fixed starts: each
+        episode counts until it terminates or reaches the time limit."""
+        states, obs = jax.vmap(spec.reset_to_start)(starts)
+        episodes = jax.tree.leaves(starts)[0].shape[0]
 
         def step(c, _):
-            states, obs, ret, torque, upright = c
+            states, obs, active, ret, length, sums = c
             env_action = scale(ts.agent.act(policy, obs))
-            upright = upright + (jnp.abs(jnp.arctan2(obs[:, 1], obs[:, 0])) < UPRIGHT_RAD)
-            torque = torque + jnp.mean(jnp.abs(env_action), axis=-1)
-            states, obs, reward, _, _ = jax.vmap(env.step)(states, env_action)
-            return (states, obs, ret + reward, torque, upright), None
+            sums = {name: sums[name] + jnp.where(active, metric(obs, env_action, jnp).astype(dtype), 0)
+                    for name, metric in spec.extra_metrics.items()}
+            states, obs, reward, terminated, truncated = jax.vmap(env.step)(states, env_action)
+            ret = ret + jnp.where(active, reward, 0)
+            length = length + active
+            active = active & ~(terminated | truncated)
+            return (states, obs, active, ret, length, sums), None
 
         zeros = jnp.zeros((episodes,), dtype)
-        (_, _, ret, torque, upright), _ = jax.lax.scan(
-            step, (states, obs, zeros, zeros, zeros), None, length=env.max_episode_steps)
-        n = env.max_episode_steps  # Pendulum never terminates: every episode is this long
-        return EvalOut(ret, torque / n, upright / n)
+        start = (states, obs, jnp.ones((episodes,), bool), zeros, jnp.zeros((episodes,), jnp.int32),
+                 {name: zeros for name in spec.extra_metrics})
+        (_, _, _, ret, length, sums), _ = jax.lax.scan(step, start, None, length=spec.max_episode_steps)
+        steps = length.astype(dtype)
+        return EvalOut(ret, length, {name: total / steps for name, total in sums.items()})
 
     return Runner(init, advance, evaluate, ts, env)
 
@@ -253,14 +257,14 @@ def train(config: Config, key: jax.Array, hyperparams: Any = None, dtype: Any = 
             evals.append(ev)
     steps = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
     eval_steps = ([0] if config.eval_every else []) + [e for e, _, ev in segments(config) if ev]
-    episode_ends = np.arange(runner.env.max_episode_steps, config.total_steps + 1,
-                             runner.env.max_episode_steps)
     loss_steps = np.arange(config.log_every, config.total_steps + 1, config.log_every)
     losses = jnp.stack([steps.critic_loss, steps.actor_loss, steps.q_mean], -1)
     return Result(
         eval_steps=jnp.asarray(eval_steps, jnp.int32),
         eval=jax.tree.map(lambda *xs: jnp.concatenate(xs), *evals),
-        episode_returns=steps.episode_return[episode_ends - 1],
+        episode_done=steps.done,
+        episode_returns=steps.episode_return,
+        episode_lengths=steps.episode_length,
         loss_steps=jnp.asarray(loss_steps, jnp.int32),
         losses=losses[loss_steps - 1],
         state=carry.train,

@@ -1,0 +1,48 @@
+"""The JAX environments, by the Gymnasium id each reproduces.
+
+``JAX_ENVS`` maps an id to a factory ``make(dtype) -> JaxEnv``; ``register_jax_env`` adds
+one (a test's probe environment, say). The extra evaluation metrics of an id are its JAX
+environment's (``extra_metrics``), so the host loop's evaluation in Gymnasium and the
+device loop's record the same ones, from one definition.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax.numpy as jnp
+
+from ddpg_jax.envs.jax_env import JaxEnv, StepMetric
+from ddpg_jax.envs.pendulum_jax import EXTRA_METRICS as PENDULUM_METRICS
+from ddpg_jax.envs.pendulum_jax import make_pendulum_env
+
+JAX_ENVS: dict[str, Callable[[Any], JaxEnv]] = {"Pendulum-v1": make_pendulum_env}
+_METRICS: dict[str, dict[str, StepMetric]] = {"Pendulum-v1": PENDULUM_METRICS}
+
+
+def register_jax_env(env_id: str, make: Callable[[Any], JaxEnv]) -> None:
+    """Makes ``make(dtype)`` the JAX environment of ``env_id`` (its spec's extra metrics
+    become ``env_id``'s)."""
+    JAX_ENVS[env_id] = make
+    _METRICS[env_id] = dict(make(jnp.float32).spec.extra_metrics)
+
+
+def make_jax_env(env_id: str, dtype: Any = jnp.float32) -> JaxEnv:
+    """The JAX environment of ``env_id``.
+
+    Raises:
+      ValueError: ``env_id`` has none.
+    """
+    if env_id not in JAX_ENVS:
+        raise ValueError(
+            f"env_id={env_id!r} has no JAX environment for the on-device loop; allowed: "
+            f"{', '.join(map(repr, JAX_ENVS))} (other environments train with the host loop, "
+            "without --on-device)"
+        )
+    return JAX_ENVS[env_id](dtype)
+
+
+def extra_metrics(env_id: str) -> dict[str, StepMetric]:
+    """The extra evaluation metrics of ``env_id`` (none for most environments)."""
+    return _METRICS.get(env_id, {})
