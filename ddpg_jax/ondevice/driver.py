@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddpg_jax.atomic import write_atomic
-from ddpg_jax.checkpoint import CheckpointError, checkpoint_path
+from ddpg_jax.checkpoint import CheckpointError
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress, StopSignals, TrainingInterrupted
 from ddpg_jax.envs import JaxEnv, jax_env_template

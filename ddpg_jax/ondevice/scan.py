@@ -121,6 +121,47 @@ def init_train_state(ts: TrainStep, key: jax.Array, hyperparams: Any = None) -> 
     return ts.init(key) if hyperparams is None else ts.init(key, hyperparams)
 
 
+def _scaler(spec, dtype):
+    """``envs.scale_action`` for ``spec``'s bounds, in the run's dtype."""
+    low = jnp.asarray(spec.action_low, dtype)
+    high = jnp.asarray(spec.action_high, dtype)
+    return lambda action: low + (action + 1.0) * 0.5 * (high - low)
+
+
+def make_evaluate(env: JaxEnv, ts: TrainStep, starts: Any, dtype: Any):
+    """``evaluate(policy) -> EvalOut`` on ``starts`` (``spec.eval_starts``), vmapped over
+    the episodes and scanned to the time limit."""
+    spec, scale = env.spec, _scaler(env.spec, dtype)
+
+    def evaluate(policy) -> EvalOut:
+        """The deterministic evaluation of ``evaluation.evaluate`` on the fixed starts: each
+        episode counts until it terminates or reaches the time limit."""
+        states, obs = jax.vmap(spec.reset_to_start)(starts)
+        episodes = jax.tree.leaves(starts)[0].shape[0]
+
+        def step(c, _):
+            states, obs, active, ret, length, sums = c
+            env_action = scale(ts.agent.act(policy, obs))
+            sums = {name: sums[name] + jnp.where(active, metric(obs, env_action, jnp).astype(dtype), 0)
+                    for name, metric in spec.extra_metrics.items()}
+            states, obs, reward, terminated, truncated = jax.vmap(env.step)(states, env_action)
+            ret = ret + jnp.where(active, reward, 0)
+            length = length + active
+            active = active & ~(terminated | truncated)
+            return (states, obs, active, ret, length, sums), None
+
+        zeros = jnp.zeros((episodes,), dtype)
+        start = (states, obs, jnp.ones((episodes,), bool), zeros, jnp.zeros((episodes,), jnp.int32),
+                 {name: zeros for name in spec.extra_metrics})
+        (_, _, _, ret, length, sums), _ = jax.lax.scan(step, start, None, length=spec.max_episode_steps)
+        # XLA turns a division by a constant into a product with its reciprocal: so does
+        # this, so that a length known when compiling and one counted give the same bits.
+        per_step = 1 / length.astype(dtype)
+        return EvalOut(ret, length, {name: total * per_step for name, total in sums.items()})
+
+    return evaluate
+
+
 def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.float32) -> Runner:
     """The pure pieces of an on-device run of ``config`` (see the module docstring), in
     ``dtype`` (float32; float64 needs ``jax_enable_x64`` and serves comparisons, e.g. vmap
@@ -139,12 +180,7 @@ def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.floa
         env = make_jax_env(config.env_id, dtype)
     spec = env.spec
     ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype)
-    low = jnp.asarray(spec.action_low, dtype)
-    high = jnp.asarray(spec.action_high, dtype)
-    starts = spec.eval_starts(config.eval_episodes, config.eval_seed)
-
-    def scale(action):  # envs.scale_action, in the run's dtype
-        return low + (action + 1.0) * 0.5 * (high - low)
+    scale = _scaler(spec, dtype)
 
     def reset(env_key):
         env_key, reset_key = jax.random.split(env_key)
@@ -180,30 +216,7 @@ def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.floa
         """``length`` (static) environment steps; ``StepOut`` fields are ``[length]``."""
         return jax.lax.scan(body, carry, None, length=length)
 
-    def evaluate(policy) -> EvalOut:
-        """The deterministic evaluation of ``evaluation.evaluate`` on the fixed starts: each
-        episode counts until it terminates or reaches the time limit."""
-        states, obs = jax.vmap(spec.reset_to_start)(starts)
-        episodes = jax.tree.leaves(starts)[0].shape[0]
-
-        def step(c, _):
-            states, obs, active, ret, length, sums = c
-            env_action = scale(ts.agent.act(policy, obs))
-            sums = {name: sums[name] + jnp.where(active, metric(obs, env_action, jnp).astype(dtype), 0)
-                    for name, metric in spec.extra_metrics.items()}
-            states, obs, reward, terminated, truncated = jax.vmap(env.step)(states, env_action)
-            ret = ret + jnp.where(active, reward, 0)
-            length = length + active
-            active = active & ~(terminated | truncated)
-            return (states, obs, active, ret, length, sums), None
-
-        zeros = jnp.zeros((episodes,), dtype)
-        start = (states, obs, jnp.ones((episodes,), bool), zeros, jnp.zeros((episodes,), jnp.int32),
-                 {name: zeros for name in spec.extra_metrics})
-        (_, _, _, ret, length, sums), _ = jax.lax.scan(step, start, None, length=spec.max_episode_steps)
-        steps = length.astype(dtype)
-        return EvalOut(ret, length, {name: total / steps for name, total in sums.items()})
-
+    evaluate = make_evaluate(env, ts, spec.eval_starts(config.eval_episodes, config.eval_seed), dtype)
     return Runner(init, advance, evaluate, ts, env)
 
 
