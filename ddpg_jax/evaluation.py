@@ -6,9 +6,8 @@ the actor's output without noise; the episodes run in lockstep so the actor is c
 once per time step for all of them.
 
 Every environment gets the return and the episode length. An environment may add its own
-metrics through ``EXTRA_METRICS`` (one entry per environment id); Pendulum adds the share
-of time it is held upright and its mean |torque|, named ``pendulum_*`` so they are never
-mistaken for metrics of another task.
+metrics through its JAX environment's spec (``envs.extra_metrics(env_id)``), the same
+definition the on-device loop's evaluation uses.
 """
 
 from __future__ import annotations
@@ -21,33 +20,9 @@ from typing import Any
 import numpy as np
 
 from ddpg_jax.atomic import atomic_path
-from ddpg_jax.envs import make_env, pendulum_angle, scale_action
-
-UPRIGHT_RAD = np.pi / 18  # 10°
+from ddpg_jax.envs import episode_metrics, extra_metrics, make_env, scale_action
 
 Policy = Callable[[np.ndarray], np.ndarray]  # obs [N, obs_dim] -> action [N, act_dim] in [-1, 1]
-# One episode's metric: (observations [T, obs_dim], each the state its action was taken
-# in; actions [T, act_dim] as applied to the environment) -> a number. An evaluation
-# reports its mean over the episodes.
-EpisodeMetric = Callable[[np.ndarray, np.ndarray], float]
-
-
-def _pendulum_upright_share(obs: np.ndarray, actions: np.ndarray) -> float:
-    """Share of steps with |θ| < 10° (in the state the action is taken in)."""
-    return float(np.mean(np.abs(pendulum_angle(obs)) < UPRIGHT_RAD))
-
-
-def _pendulum_mean_abs_torque(obs: np.ndarray, actions: np.ndarray) -> float:
-    """Mean over steps of |torque| as applied (N·m, Pendulum's bounds are ±2)."""
-    return sum(float(np.mean(np.abs(a))) for a in actions) / len(actions)
-
-
-EXTRA_METRICS: dict[str, dict[str, EpisodeMetric]] = {
-    "Pendulum-v1": {
-        "pendulum_upright_share": _pendulum_upright_share,
-        "pendulum_mean_abs_torque": _pendulum_mean_abs_torque,
-    },
-}
 
 
 def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
@@ -65,11 +40,11 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
     Returns:
       On every environment ``mean_return``, ``std_return``, ``returns`` (per episode) and
       ``mean_length`` (steps per episode); then the mean over episodes of each of
-      ``EXTRA_METRICS[env_id]`` (none for most environments).
+      ``envs.extra_metrics(env_id)`` (none for most environments).
     """
     envs, specs = zip(*(make_env(env_id) for _ in range(episodes)))
     spec = specs[0]
-    extras = EXTRA_METRICS.get(env_id, {})
+    extras = extra_metrics(env_id)
     obs = np.stack([env.reset(seed=eval_seed + i)[0] for i, env in enumerate(envs)])
     active = np.ones(episodes, bool)
     returns = np.zeros(episodes)
@@ -99,9 +74,9 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
         "returns": [float(r) for r in returns],
         "mean_length": float(np.mean(steps)),
     }
-    for name, metric in extras.items():
-        per_episode = [metric(np.stack(seen[i]), np.stack(applied[i])) for i in range(episodes)]
-        result[name] = float(np.mean(per_episode))
+    per_episode = [episode_metrics(extras, seen[i], applied[i]) for i in range(episodes)]
+    for name in extras:
+        result[name] = float(np.mean([m[name] for m in per_episode]))
     return result
 
 

@@ -35,7 +35,15 @@ import numpy as np
 from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress, StopSignals, TrainingDiverged, TrainingInterrupted
-from ddpg_jax.envs import EnvSpec, EnvStep, can_snapshot_mid_episode, env_snapshot, make_env, step_env
+from ddpg_jax.envs import (
+    EnvSpec,
+    EnvStep,
+    can_snapshot_mid_episode,
+    env_snapshot,
+    extra_metrics,
+    make_env,
+    step_env,
+)
 from ddpg_jax.evaluation import evaluate
 from ddpg_jax.resources import check_resources
 from ddpg_jax.run.files import write_config, write_outputs
@@ -258,8 +266,7 @@ class _Run:
         self.log.write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
         self.c.evals.append({"step": step, **result})
         if not self.quiet:
-            share = result.get("pendulum_upright_share")
-            extra = "" if share is None else f", upright {share:.2f}"
+            extra = "".join(f", {name} {result[name]:.2f}" for name in extra_metrics(config.gym_id))
             self.bar.log(f"step {step:>7d}  eval return {result['mean_return']:8.1f} "
                          f"± {result['std_return']:5.1f}{extra}")
         self.bar.update(step, ev=result["mean_return"])
