@@ -1,6 +1,7 @@
 """The one resume rule (``run.rule``), for every loop: ``total_steps``, ``checkpoint_every``
 and ``keep_checkpoints`` may change on ``--resume``, nothing else; a run or batch that
-stopped after its last checkpoint resumes to finish its outputs; a finished one is refused.
+stopped after its last checkpoint resumes to finish its outputs; a finished one is refused;
+a run of a batch that diverges is marked and left out, while the others go on.
 
 The on-device cases run the probe environment (``probe_env``), which compiles in seconds;
 the host loop's failure after its last checkpoint is ``test_full_disk``'s.
@@ -9,6 +10,7 @@ the host loop's failure after its last checkpoint is ``test_full_disk``'s.
 from __future__ import annotations
 
 import errno
+import json
 
 import pytest
 from probe_env import CONFIG, ENV_ID
@@ -16,10 +18,12 @@ from probe_env import CONFIG, ENV_ID
 from ddpg_jax.checkpoint import list_checkpoints
 from ddpg_jax.cli import main
 from ddpg_jax.config import Config
+from ddpg_jax.console import TrainingDiverged
 from ddpg_jax.loop import train
 from ddpg_jax.ondevice.batch import combinations
 from ddpg_jax.ondevice.driver import resume_batch, train_runs
 from ddpg_jax.run import RESUME_MUTABLE, with_changes
+from ddpg_jax.runlog import read_metrics
 
 SAME = ("metrics.jsonl", "episodes.csv", "eval.json")
 FLAGS = ["--env-id", ENV_ID, "--hidden-sizes", "8", "--buffer-size", "200", "--batch-size", "8",
@@ -108,3 +112,31 @@ def test_a_batch_that_failed_after_its_last_checkpoint_resumes_to_finish(tmp_pat
                                          "is at step 60; allowed: total_steps >= 60"):
         configs, names = resume_batch(root, 40)
         train_runs(configs, root, names, resume=True, quiet=True)
+
+
+@pytest.mark.slow
+def test_a_diverging_run_is_marked_and_the_batch_goes_on(tmp_path, capsys):
+    configs, names = combinations(CONFIG, [0], {"critic_lr": [1e-3, 1e30]})
+    root = tmp_path / "batch"
+    with pytest.raises(TrainingDiverged) as stopped:
+        train_runs(configs, root, names, quiet=True)
+    bad, good = root / names[1], root / names[0]
+    marked = json.loads((bad / "diverged.json").read_text())
+    message = str(stopped.value)
+    assert message.startswith(f"run {names[1]}: step {marked['step']}: ") and marked["reason"] in message
+    assert "the batch's other 1 runs trained to the end" in message
+    kept = list_checkpoints(bad / "checkpoints")
+    if kept:  # the last good checkpoint, named only where one was written
+        assert marked["last_good_checkpoint"] == str(kept[-1][1]) and str(kept[-1][1]) in message
+        assert kept[-1][0] < marked["found_at_step"]
+    else:
+        assert marked["last_good_checkpoint"] is None and "no checkpoint was written" in message
+    assert not (bad / "eval.json").exists() and not (good / "diverged.json").exists()
+    assert [r["step"] for r in read_metrics(good) if r["kind"] == "eval"] == [0, 20, 40, 60]
+    assert json.loads((good / "eval.json").read_text())["step"] == 60
+    # --resume leaves the marked run out: it does not diverge again.
+    assert main(["train", "--on-device", "--resume", str(root), "--total-steps", "80",
+                 "--no-progress"]) == 0
+    assert f"leaving out the runs that diverged: {names[1]}" in capsys.readouterr().err
+    assert json.loads((good / "eval.json").read_text())["step"] == 80
+    assert (bad / "diverged.json").read_text() == json.dumps(marked, indent=2) + "\n"

@@ -2,7 +2,8 @@
 
 - ``scan``: the pure pieces (``make_runner``, ``train``, ``train_many``);
 - ``batch``: the runs of one compiled call (configs from seeds and values, names, memory);
-- ``driver``: the host side (segments, progress, run directories, checkpoints, resume).
+- ``driver``: the host side (``train_runs``, ``resume_batch``), and ``batch_loop``, its
+  loop over a batch's segments (progress, records, checkpoints, resume, divergence).
 """
 
 from ddpg_jax.ondevice.scan import (

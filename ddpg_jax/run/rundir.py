@@ -19,7 +19,8 @@ from pathlib import Path
 from ddpg_jax.config import Config
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
-             "checkpoint.npz", "rewards.png", "timing.json", "tensorboard")  # tracking.TENSORBOARD_DIR
+             "checkpoint.npz", "rewards.png", "timing.json", "tensorboard",  # tracking.TENSORBOARD_DIR
+             "diverged.json")  # health.DIVERGED_FILE
 CHECKPOINT_DIR = "checkpoints"
 # Written last, in this order: a run that has all of them has finished.
 FINAL_FILES = ("eval.json", "rewards.png", "timing.json")
