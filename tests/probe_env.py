@@ -61,12 +61,13 @@ def make_probe(dtype=jnp.float32) -> JaxEnv:
 
 
 def eval_u(seed: int, episodes: int) -> np.ndarray:
-    return np.asarray([((seed + i) % 7) / 7 for i in range(episodes)], np.float64)
+    """``u`` of ``reset(seed=seed + i)``, ``i < episodes``."""
+    return np.asarray([(3 * (seed + i) % 7) / 7 for i in range(episodes)], np.float64)
 
 
 class ProbeGym(gym.Env):
     """The probe in Gymnasium, for the final evaluation: ``reset(seed=s)`` starts at
-    ``u = (s % 7) / 7``, as ``eval_starts``."""
+    ``u = (3 s mod 7) / 7``, as ``eval_starts``."""
 
     observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)

@@ -40,6 +40,7 @@ def test_episode_records_and_evaluation_of_an_early_terminating_env(tmp_path):
         assert _episodes(run_dir) == expected
         # Each eval episode ends at its termination or the time limit.
         lengths = [min(terminates_at(u), TIME_LIMIT) for u in eval_u(CONFIG.eval_seed, 3)]
+        assert min(lengths) < TIME_LIMIT == max(lengths)
         returns = [sum(float(np.float32(u) * t) for t in range(1, n + 1))
                    for u, n in zip(eval_u(CONFIG.eval_seed, 3), lengths, strict=True)]
         evals = [r for r in read_metrics(run_dir) if r["kind"] == "eval"]
