@@ -205,7 +205,7 @@ class BatchLoop:
         record = {"mean_return": float(returns.mean()), "std_return": float(returns.std()),
                   "mean_length": float(np.mean(np.asarray(ev.lengths[i])))}
         for name in self.runner.env.spec.extra_metrics:  # the spec's order
-            record[name] = float(np.mean(np.asarray(ev.extras[name][i])))
+            record[name] = float(jnp.mean(ev.extras[name][i]))  # in the run's dtype, by XLA
         return record
 
     def write_eval(self, step: int, ev) -> None:
