@@ -68,3 +68,10 @@ def test_a_checkpoint_in_mid_episode_resumes_bit_for_bit(tmp_path):
     assert _episodes(tmp_path / "parts" / "seed3") == python_episodes(3, 60)
     for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
         assert (tmp_path / "parts" / "seed3" / f).read_bytes() == (tmp_path / "whole" / "seed3" / f).read_bytes(), f
+
+
+def test_pendulum_metrics_on_the_host_are_its_specs():
+    # A constant -1 policy: |torque| is 2 at every step, whichever sign it has.
+    result = evaluate(lambda o: -np.ones((len(o), 1), np.float32), "Pendulum-v1", 2, 0)
+    assert result["pendulum_mean_abs_torque"] == 2.0
+    assert 0.0 <= result["pendulum_upright_share"] < 1.0
