@@ -25,7 +25,7 @@ _EXPORTS = {
     "train": "ddpg_jax.loop",
     "TrainingDiverged": "ddpg_jax.errors",
     "TrainingInterrupted": "ddpg_jax.errors",
-    "load_run": "ddpg_jax.resume",
+    "load_run": "ddpg_jax.run",
     "evaluate": "ddpg_jax.evaluation",
     "evaluate_run": "ddpg_jax.run_evaluation",
     "render_video": "ddpg_jax.evaluation",

@@ -44,8 +44,8 @@ def evaluate_run(run_dir: str | Path, *, checkpoint: str | Path | None = None,
     from ddpg_jax.console import Progress
     from ddpg_jax.envs import make_env
     from ddpg_jax.resources import check_eval_resources
-    from ddpg_jax.resume import load_run
-    from ddpg_jax.rundir import CHECKPOINT_DIR
+    from ddpg_jax.run import load_run
+    from ddpg_jax.run.rundir import CHECKPOINT_DIR
 
     config, ts, state = load_run(run_dir, checkpoint)
     step = int(state.env_steps)

@@ -18,8 +18,9 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "ddpg_jax"
 
-# Floors 1-6 are DESIGN's; 0 holds the modules that floor 1 may import because they import
-# nothing of the package. Units DESIGN does not name are placed where their imports and
+# Floors 1-7 are docs/design.md's (DESIGN's six, with the run lifecycle on a floor of its
+# own); 0 holds the modules that floor 1 may import because they import nothing of the
+# package. Units DESIGN does not name are placed where their imports and
 # importers fit (marked "placed").
 FLOORS: dict[str, float] = {
     # 0: import nothing of the package (placed)
@@ -33,19 +34,17 @@ FLOORS: dict[str, float] = {
     "agent": 2, "checkpoint": 2, "plotting": 2, "console": 2,
     "resources": 2, "info": 2,  # placed
     # 3
-    "train_step": 3, "evaluation": 3, "torch_ref": 3, "run": 3,
-    "rundir": 3,  # placed: the run directory and its lock, part of run/'s lifecycle
-    # Placed between 3 and 4: it is to become part of run/ (floor 3), but today it builds
-    # the train step a checkpoint is loaded into (train_step_for) and the loops import it.
-    "resume": 3.5,
-    # 4
-    "loop": 4, "ondevice": 4, "parity": 4, "export": 4,
-    "run_evaluation": 4,  # placed: a run directory's evaluation, over resume and evaluation
-    # 5, 6
-    "sweep": 5,
-    "cli": 6,
+    "train_step": 3, "evaluation": 3, "torch_ref": 3,
+    # 4: the run lifecycle, over the train step it checkpoints and the evaluation it records
+    "run": 4,
+    # 5
+    "loop": 5, "ondevice": 5, "parity": 5, "export": 5,
+    "run_evaluation": 5,  # placed: a run directory's evaluation, over run/ and evaluation
+    # 6, 7
+    "sweep": 6,
+    "cli": 7,
 }
-NOT_YET = {"run", "export"}  # in DESIGN's floors, not in the package yet
+NOT_YET = {"export"}  # in DESIGN's floors, not in the package yet
 
 
 def _module_name(path: Path) -> str:
@@ -174,7 +173,7 @@ def test_every_exception_is_defined_in_errors():
     import ddpg_jax.checkpoint
     import ddpg_jax.console
     import ddpg_jax.errors
-    import ddpg_jax.rundir
+    import ddpg_jax.run.rundir
 
     defined = []
     for module, (text, _) in _package_sources().items():
@@ -186,4 +185,4 @@ def test_every_exception_is_defined_in_errors():
     assert all(name.startswith("ddpg_jax.errors.") for name in defined), defined
     assert ddpg_jax.console.TrainingDiverged is ddpg_jax.errors.TrainingDiverged
     assert ddpg_jax.checkpoint.CheckpointError is ddpg_jax.errors.CheckpointError
-    assert ddpg_jax.rundir.RunDirBusy is ddpg_jax.errors.RunDirBusy
+    assert ddpg_jax.run.rundir.RunDirBusy is ddpg_jax.errors.RunDirBusy

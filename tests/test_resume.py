@@ -8,6 +8,7 @@ and keys, as one that never stopped. Runs are small (32-32 networks, ~1 200 step
 the whole file takes seconds; the 6 000-step default-size comparison is in the README.
 
 Covers: ddpg_jax/console.py
+Covers: ddpg_jax/run/load.py, ddpg_jax/run/resume.py
 """
 
 import json
@@ -29,7 +30,7 @@ from ddpg_jax.cli import main
 from ddpg_jax.config import Config
 from ddpg_jax.evaluation import evaluate
 from ddpg_jax.loop import train
-from ddpg_jax.resume import load_run
+from ddpg_jax.run import load_run
 
 ROOT = Path(ddpg_jax.__file__).resolve().parents[1]
 TOTAL = 1200

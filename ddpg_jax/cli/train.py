@@ -12,8 +12,9 @@ from ddpg_jax.cli.args import COMMANDS, _Parser, add_config_flags, config_change
 from ddpg_jax.cli.values import parse_seeds
 from ddpg_jax.config import Config
 
-# What --on-device --resume may change: the rest of each run's config is its checkpoint's.
-DEVICE_RESUME_FIELDS = ("total_steps",)
+# What --resume may change, on either loop: the rest of each run's config is its
+# checkpoint's (``run.RESUME_MUTABLE``, kept here as text so that --help imports no jax).
+DEVICE_RESUME_FIELDS = ("total_steps", "checkpoint_every", "keep_checkpoints")
 DEVICE_RESUME_OPTIONS = ("--no-progress", "--compile-cache")
 
 
@@ -74,7 +75,7 @@ def _train(argv: list[str]) -> int:
                                  "number (value lists need --on-device)")
             changes[name] = value[0]
     if args.resume:
-        from ddpg_jax.resume import resume_config
+        from ddpg_jax.run import resume_config
 
         base = resume_config(args.resume)
     else:
@@ -90,7 +91,7 @@ def _train(argv: list[str]) -> int:
 def _run_host(config: Config, run_dir: Path | None, args: argparse.Namespace) -> int:
     from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
     from ddpg_jax.loop import train  # after parsing: jax is slow to import
-    from ddpg_jax.rundir import default_run_dir
+    from ddpg_jax.run.rundir import default_run_dir
 
     try:
         result = train(config, run_dir, overwrite=args.overwrite, resume=args.resume is not None,
@@ -125,7 +126,7 @@ def _device_runs(args: argparse.Namespace, changes: dict[str, Any]) -> tuple[lis
                 f"{', '.join(DEVICE_RESUME_OPTIONS)}")
         from ddpg_jax.ondevice.driver import resume_batch
 
-        configs, names = resume_batch(args.resume, changes.get("total_steps"))
+        configs, names = resume_batch(args.resume, **{n: changes.get(n) for n in DEVICE_RESUME_FIELDS})
         return configs, names, args.resume
     from ddpg_jax.ondevice.batch import combinations
 
@@ -176,7 +177,7 @@ def _train_on_device(args: argparse.Namespace, changes: dict[str, Any]) -> int:
 def _stopped_at_once(run_dir: Path) -> str:
     """The line for a run stopped by a second signal: where it can be resumed from."""
     from ddpg_jax.checkpoint import list_checkpoints
-    from ddpg_jax.rundir import CHECKPOINT_DIR
+    from ddpg_jax.run.rundir import CHECKPOINT_DIR
 
     found = list_checkpoints(Path(run_dir) / CHECKPOINT_DIR)
     if not found:

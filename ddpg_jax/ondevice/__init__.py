@@ -1,8 +1,9 @@
-"""The on-device loop: whole runs under ``lax.scan`` on the JAX Pendulum, many at once.
+"""The on-device loop: whole runs under ``lax.scan`` on a JAX environment, many at once.
 
 - ``scan``: the pure pieces (``make_runner``, ``train``, ``train_many``);
 - ``batch``: the runs of one compiled call (configs from seeds and values, names, memory);
-- ``driver``: the host side (segments, progress, run directories, checkpoints, resume).
+- ``driver``: the host side (``train_runs``, ``resume_batch``), and ``batch_loop``, its
+  loop over a batch's segments (progress, records, checkpoints, resume, divergence).
 """
 
 from ddpg_jax.ondevice.scan import (
@@ -13,7 +14,6 @@ from ddpg_jax.ondevice.scan import (
     Result,
     StepOut,
     check_env,
-    eval_starts,
     make_runner,
     runs_sharding,
     seed_keys,
@@ -24,5 +24,5 @@ from ddpg_jax.ondevice.scan import (
 
 __all__ = [
     "ENV_KEY_STREAM", "JAX_ENVS", "Carry", "EvalOut", "Result", "StepOut", "check_env",
-    "eval_starts", "make_runner", "runs_sharding", "seed_keys", "segments", "train", "train_many",
+    "make_runner", "runs_sharding", "seed_keys", "segments", "train", "train_many",
 ]
