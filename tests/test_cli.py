@@ -167,7 +167,7 @@ def test_train_help_declares_every_option_with_its_default():
     same = subprocess.run([sys.executable, "-m", "ddpg_jax.cli", "train", "--on-device", "--help"],
                           env=wide, capture_output=True, text=True, timeout=120)
     assert same.stdout == r.stdout
-    assert "With --on-device: continue the batch in DIR; only --total-steps, --no-progress" in text
+    assert "With --on-device: continue the batch in DIR; only --total-steps, --checkpoint-every, --keep-checkpoints, --no-progress" in text
 
 
 def test_train_refuses_what_it_cannot_do_in_one_line(tmp_path, capsys):
@@ -182,7 +182,7 @@ def test_train_refuses_what_it_cannot_do_in_one_line(tmp_path, capsys):
         (["--seeds", "0-3"], "seeds='0-3' needs --on-device"),
         (["--actor-lr", "1e-4,3e-4"], "actor_lr=0.0001,0.0003 is a list; allowed: one number"),
         (["--on-device", "--resume", str(tmp_path / "runs"), "--tau", "0.1"],
-         "--tau cannot change; allowed with it: --total-steps, --no-progress, --compile-cache"),
+         "--tau cannot change; allowed with it: --total-steps, --checkpoint-every, --keep-checkpoints, --no-progress, --compile-cache"),
         (["--on-device", "--track", "tensorboard"], "--track is the host loop's"),
         (["--total", "5"], "unrecognized arguments: --total 5"),
     ]

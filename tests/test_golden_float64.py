@@ -136,8 +136,11 @@ def state_groups(agent_state) -> dict[str, np.ndarray]:
 
 def summary(result) -> dict[str, Any]:
     """What the record keeps of a run: curves as lists, the update count, the state's groups."""
-    curves = {"episode_returns": result.episode_returns, "eval_returns": result.eval.returns,
-              "eval_abs_torque": result.eval.abs_torque, "losses": result.losses}
+    done = np.asarray(result.episode_done, bool)  # the finished episodes' returns, in order
+    curves = {"episode_returns": np.asarray(result.episode_returns)[done],
+              "eval_returns": result.eval.returns,
+              "eval_abs_torque": result.eval.extras["pendulum_mean_abs_torque"],
+              "losses": result.losses}
     return {
         "curves": {k: np.asarray(v, np.float64).ravel().tolist() for k, v in curves.items()},
         "updates": int(result.state.agent.step),
