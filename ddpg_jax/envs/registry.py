@@ -14,10 +14,14 @@ from typing import Any
 import jax.numpy as jnp
 
 from ddpg_jax.envs.jax_env import JaxEnv, StepMetric
+from ddpg_jax.envs.mountain_car_jax import make_mountain_car_env
 from ddpg_jax.envs.pendulum_jax import EXTRA_METRICS as PENDULUM_METRICS
 from ddpg_jax.envs.pendulum_jax import make_pendulum_env
 
-JAX_ENVS: dict[str, Callable[[Any], JaxEnv]] = {"Pendulum-v1": make_pendulum_env}
+JAX_ENVS: dict[str, Callable[[Any], JaxEnv]] = {
+    "Pendulum-v1": make_pendulum_env,
+    "MountainCarContinuous-v0": make_mountain_car_env,
+}
 _METRICS: dict[str, dict[str, StepMetric]] = {"Pendulum-v1": PENDULUM_METRICS}
 
 
