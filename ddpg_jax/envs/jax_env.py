@@ -79,6 +79,8 @@ def episode_metrics(metrics: dict[str, StepMetric], obs: Sequence[np.ndarray],
       obs: ``[T, obs_dim]``, the states the actions were taken in.
       actions: ``[T, act_dim]``, as applied.
     """
+    if not metrics:  # most environments have none, and then record no steps
+        return {}
     obs, actions = np.stack(obs), np.stack(actions)
     out = {}
     for name, metric in metrics.items():
