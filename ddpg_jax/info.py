@@ -1,4 +1,5 @@
-"""What ``ddpg-jax info`` reports: package versions, JAX's devices, the compilation cache.
+"""What ``ddpg-jax info`` reports: package versions, JAX's devices, the compilation cache and
+the environments each loop runs.
 
 Versions come from the installed distributions' metadata, so a package is never imported
 to learn its version (torch, in particular, is slow to import and optional).
@@ -26,8 +27,19 @@ def versions() -> dict[str, str | None]:
     return found
 
 
+def environments() -> dict[str, list[str]]:
+    """Loop -> the environments it runs: the host loop runs any Gymnasium id that
+    ``envs.make_env`` accepts, the device loop the ids with a JAX environment
+    (``envs.JAX_ENVS``)."""
+    from ddpg_jax.envs import JAX_ENVS
+
+    return {"host loop": ["any Gymnasium id with a flat Box action and observation space"],
+            "device loop": list(JAX_ENVS)}
+
+
 def collect() -> dict[str, Any]:
-    """Versions, JAX's default backend and devices, and the compilation-cache directory."""
+    """Versions, JAX's default backend and devices, the compilation-cache directory and the
+    environments of each loop (``environments``)."""
     import jax
 
     cache = compile_cache.cache_dir()
@@ -36,4 +48,5 @@ def collect() -> dict[str, Any]:
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
         "compilation_cache": None if cache is None else str(cache),
+        "environments": environments(),
     }

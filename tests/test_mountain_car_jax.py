@@ -31,6 +31,7 @@ from ddpg_jax.envs.mountain_car_jax import (
     make_mountain_car,
 )
 from ddpg_jax.evaluation import evaluate
+from ddpg_jax.info import environments
 from ddpg_jax.ondevice.batch import combinations
 from ddpg_jax.ondevice.driver import train_runs
 from ddpg_jax.runlog import read_metrics
@@ -114,6 +115,7 @@ def test_constants_match_gymnasium():
     env.close()
     spec = make_jax_env(ENV_ID).spec
     assert ENV_ID in JAX_ENVS and spec.env_id == ENV_ID and spec.extra_metrics == {}
+    assert environments()["device loop"] == ["Pendulum-v1", ENV_ID]  # what `ddpg-jax info` lists
     assert (spec.obs_dim, spec.act_dim, spec.max_episode_steps) == (2, 1, 999)
 
 

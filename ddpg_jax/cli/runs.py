@@ -145,6 +145,8 @@ def _info(argv: list[str]) -> int:
     print(f"{'devices':<13} {', '.join(found['devices'])}")
     cache = found["compilation_cache"]
     print(f"{'compile cache':<13} {cache or f'off ({compile_cache.ENV_VAR}=off)'}")
+    for loop, env_ids in found["environments"].items():
+        print(f"{loop:<13} {', '.join(env_ids)}")
     return 0
 
 
