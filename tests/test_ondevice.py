@@ -247,7 +247,7 @@ def test_sharded_runs_axis_in_subprocess():
 
 def test_clear_errors(capsys):
     with pytest.raises(ValueError, match="no JAX environment.*allowed: 'Pendulum-v1'"):
-        train(Config(env_id="MountainCarContinuous-v0"), jax.random.PRNGKey(0))
+        train(Config(env_id="BipedalWalker-v3"), jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="buffer_size=100000 is invalid for 512 on-device runs"):
         check_memory(Config(hidden_sizes=(32, 32)), 512, 3, 1, available=2**30)
     check_memory(Config(), 8, 3, 1, available=2**34)
@@ -260,7 +260,7 @@ def test_clear_errors(capsys):
     assert [c.actor_lr for c in configs] == [1e-4, 1e-4, 3e-4, 3e-4]
     assert names == ["seed0-actor_lr0.0001", "seed1-actor_lr0.0001",
                      "seed0-actor_lr0.0003", "seed1-actor_lr0.0003"]
-    assert main(["train", "--on-device", "--env-id", "MountainCarContinuous-v0"]) == 2
+    assert main(["train", "--on-device", "--env-id", "BipedalWalker-v3"]) == 2
     assert "allowed: 'Pendulum-v1'" in capsys.readouterr().err
 
 
