@@ -43,7 +43,7 @@ FLOORS: dict[str, float] = {
     "sweep": 5,
     "cli": 6,
 }
-NOT_YET = {"run", "export"}  # in DESIGN's floors, not in the package yet
+NOT_YET = {"run"}  # in DESIGN's floors, not in the package yet
 
 
 def _module_name(path: Path) -> str:

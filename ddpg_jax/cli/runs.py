@@ -1,5 +1,5 @@
-"""``ddpg-jax evaluate | plot | parity | info``: what reads run directories, compares with
-the torch reference, or describes the setup."""
+"""``ddpg-jax evaluate | plot | export | parity | info``: what reads run directories (and
+exports their actors), compares with the torch reference, or describes the setup."""
 
 from __future__ import annotations
 
@@ -57,6 +57,20 @@ def _plot(argv: list[str]) -> int:
     out = args.out or default_plot_path(args.run_dirs)
     check_writable(plot_path(out))  # before reading the runs
     print(f"wrote {plot_runs(args.run_dirs, out, window=args.window)}")
+    return 0
+
+
+def _export(argv: list[str]) -> int:
+    parser = _Parser(prog="ddpg-jax export", description=COMMANDS["export"] + " (obs -> the environment's action)")
+    parser.add_argument("run_dir", type=Path, help="a run directory written by `ddpg-jax train` that finished training (its final checkpoint is exported)")
+    parser.add_argument("--format", required=True, choices=["onnx", "numpy", "torch"], help="onnx: actor.onnx; numpy: actor.npz and controller.py (numpy only); torch: actor.pt (TorchScript of the torch reference's actor)")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="the directory to write, with a README.md (default: RUN_DIR/export)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier export's files in --out (default: off)")
+    args = parser.parse_args(argv)
+    from ddpg_jax.export import export_run
+
+    for path in export_run(args.run_dir, args.format, args.out, overwrite=args.overwrite):
+        print(f"wrote {path}")
     return 0
 
 
