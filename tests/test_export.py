@@ -186,14 +186,19 @@ def test_a_run_without_its_final_checkpoint_is_refused(run, tmp_path, capsys):
     assert not (copy / "export").exists()
 
 
-def test_unknown_format_and_unexportable_actors_are_refused(run, tmp_path, capsys):
+def test_unknown_format_and_unexportable_actors_are_refused(run, tmp_path, capsys, monkeypatch):
     r = cli("export", run, "--format", "tflite", "--out", tmp_path / "out")
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "--format" in r.stderr and "'tflite'" in r.stderr and "'onnx', 'numpy', 'torch'" in r.stderr
+    from ddpg_jax import export as export_module
     from ddpg_jax.export import export_run
 
     with pytest.raises(ValueError, match=r"^format='tflite' is invalid; allowed: 'onnx' or 'numpy' or 'torch'$"):
         export_run(run, "tflite", tmp_path / "out")
+    with monkeypatch.context() as patch, pytest.raises(
+            ValueError, match=r"^format='onnx' needs the no_such_package package, .*allowed: pip install"):
+        patch.setitem(export_module._NEEDS, "onnx", "no_such_package")
+        export_run(run, "onnx", tmp_path / "out")
     pixels = _copy(run, tmp_path, pixels=True)
     _refused(capsys, [pixels, "--format", "onnx", "--out", tmp_path / "out"], "pixels=True", "allowed: a run with pixels=false")
     assert not (tmp_path / "out").exists()
@@ -208,4 +213,8 @@ def test_an_earlier_export_is_kept_without_overwrite(run, tmp_path, capsys):
     assert (out / "actor.npz").read_bytes() == b"mine"
     assert main(["export", str(run), "--format", "numpy", "--out", str(out), "--overwrite"]) == 0
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    (out / "README.md").write_text("another run's export\n")
+    _refused(capsys, [run, "--format", "onnx", "--out", out], "README.md of another export", "--overwrite")
+    assert not (out / "actor.onnx").exists()
+    assert main(["export", str(run), "--format", "numpy", "--out", str(out), "--overwrite"]) == 0
     _refused(capsys, [run, "--format", "numpy", "--out", out / "README.md"], "out=", "allowed: a directory")
