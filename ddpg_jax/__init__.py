@@ -9,7 +9,8 @@ line stay fast; jax loads with the first name that needs it)::
 - running: ``train`` (the host loop over a Gymnasium environment, writing a run
   directory), ``load_run`` (a run's config, train step and checkpointed state),
   ``evaluate`` (deterministic episodes of a policy), ``evaluate_run`` (a run directory's
-  checkpoint, as ``ddpg-jax evaluate``), ``render_video``, ``plot_runs``;
+  checkpoint, as ``ddpg-jax evaluate``), ``render_video``, ``plot_runs``, ``export_run``
+  (a finished run's actor as ONNX, a NumPy controller or TorchScript, as ``ddpg-jax export``);
 - building blocks: ``make_agent``, ``make_buffer``, ``make_noise``, ``make_train_step``
   (the fused step from those parts), ``train_step_for`` (all four from a config),
   ``host_transition`` (an environment step as the step's numpy input), ``EnvTransition``,
@@ -30,6 +31,7 @@ _EXPORTS = {
     "evaluate_run": "ddpg_jax.run_evaluation",
     "render_video": "ddpg_jax.evaluation",
     "plot_runs": "ddpg_jax.plotting",
+    "export_run": "ddpg_jax.export",
     "make_agent": "ddpg_jax.agent",
     "make_buffer": "ddpg_jax.replay",
     "make_noise": "ddpg_jax.noise",
