@@ -44,7 +44,7 @@ FLOORS: dict[str, float] = {
     "sweep": 6,
     "cli": 7,
 }
-NOT_YET = {"export"}  # in DESIGN's floors, not in the package yet
+NOT_YET: set[str] = set()  # in DESIGN's floors, not in the package yet
 
 
 def _module_name(path: Path) -> str:
