@@ -37,7 +37,7 @@ def train_parser() -> argparse.ArgumentParser:
         f"{', '.join(DEVICE_RESUME_OPTIONS)} may be given"))
     parser.add_argument("--on-device", action="store_true", help=(
         "train every combination of --seeds and the float fields' value lists (e.g. "
-        "--actor-lr 1e-4,3e-4) in one compiled call of the on-device loop (Pendulum-v1 only) (default: off: the host loop)"))
+        "--actor-lr 1e-4,3e-4) in one compiled call of the on-device loop (the environments with a JAX version, listed by ddpg-jax info) (default: off: the host loop)"))
     parser.add_argument("--seeds", default=None, metavar="LIST", help=(
         "with --on-device: the runs' seeds, e.g. 0-7, 0,3,5 or 0-3,8, each once (default: --seed)"))
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
