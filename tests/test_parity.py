@@ -78,8 +78,9 @@ def test_one_update_float64():
 # EPYC. On the EPYC under XLA settings that change the kernels (--xla_cpu_max_isa=AVX or
 # SSE4_2, --xla_cpu_enable_fast_math, --xla_cpu_use_onednn), SMALL stayed in 6.0e-3 to
 # 6.6e-3 and the 3-step variant in 3e-6 to 1.1e-3, with 0 and 1 update under 5e-7. The
-# bound after 500 updates is 3e-2, 4.5 times the largest; the strict check is float64's.
-FLOAT32_AFTER_500 = 3e-2
+# bound after 500 updates stays at 1e-2 (1.5 times the largest), now over every row of the
+# report; the strict check is float64's.
+FLOAT32_AFTER_500 = 1e-2
 
 
 def within(report, steps: int, tolerance: float) -> bool:
