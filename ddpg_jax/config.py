@@ -16,10 +16,19 @@ import difflib
 import json
 import math
 import tomllib
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+from ddpg_jax.config_text import (  # noqa: F401 (the caps are importable from here too)
+    MAX_FILE_BYTES,
+    MAX_LAYERS,
+    MAX_STRING,
+    MAX_WIDTH,
+    read_capped,
+    read_file,
+    show,
+    toml_value,
+)
 from ddpg_jax.pixel_format import pixels_id
 from ddpg_jax.replay_settings import FLOAT32_MAX, check_n_step, check_per
 
@@ -213,7 +222,7 @@ class Config:
             close = difflib.get_close_matches(str(unknown[0]), names, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ValueError(
-                f"{source}: unknown field {_show(unknown[0])}{hint}; allowed fields: {', '.join(sorted(names))}"
+                f"{source}: unknown field {show(unknown[0])}{hint}; allowed fields: {', '.join(sorted(names))}"
             )
         values = dict(values)
         if isinstance(values.get("hidden_sizes"), list):
@@ -226,7 +235,7 @@ class Config:
     @classmethod
     def from_toml(cls, path: str | Path) -> Config:
         """Loads a config from a TOML file of ``field = value`` lines (a [ddpg] table also works)."""
-        data = _read(Path(path), "TOML", lambda raw: tomllib.loads(raw.decode("utf-8")))
+        data = read_file(Path(path), "TOML", lambda raw: tomllib.loads(raw.decode("utf-8")))
         if set(data) == {"ddpg"} and isinstance(data["ddpg"], dict):
             data = data["ddpg"]
         return cls.from_dict(data, source=f"config file {str(path)!r}")
@@ -237,7 +246,7 @@ class Config:
         ``config.json`` (so a run can be repeated from its directory)."""
         if Path(path).suffix.lower() != ".json":
             return cls.from_toml(path)
-        data = _read(Path(path), "JSON", lambda raw: json.loads(raw.decode("utf-8")))
+        data = read_file(Path(path), "JSON", lambda raw: json.loads(raw.decode("utf-8")))
         return cls.from_dict(data, source=f"config file {str(path)!r}")
 
     def to_toml(self) -> str:
@@ -247,66 +256,11 @@ class Config:
         Written here rather than with a TOML library: the config is flat (strings,
         booleans, integers, floats and one list of integers), which takes a few lines.
         """
-        return "".join(f"{name} = {_toml_value(value)}\n" for name, value in self.to_dict().items())
-
-
-def _read(path: Path, language: str, parse: Callable[[bytes], Any]) -> Any:
-    """``parse`` of the file's bytes, with one-line errors naming the file."""
-    try:
-        raw = read_capped(path, "config file")
-    except FileNotFoundError:
-        raise ValueError(f"config file {str(path)!r} does not exist") from None
-    except OSError as e:
-        raise ValueError(f"config file {str(path)!r} cannot be read: {e.strerror or e}") from None
-    try:
-        return parse(raw)
-    except RecursionError:
-        raise ValueError(f"config file {str(path)!r} nests its values too deeply; allowed: a table "
-                         "of field = value") from None
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
-        # ValueError: e.g. an integer literal over Python's digit limit.
-        raise ValueError(f"config file {str(path)!r} is not valid {language}: {_short(str(e))}") from None
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)  # Python's shortest round-trip repr is valid TOML (finite floats)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    return _toml_string(str(value))
-
-
-def _toml_string(text: str) -> str:
-    """A TOML basic string: backslash, quote and control characters escaped."""
-    out = []
-    for ch in text:
-        if ch in '"\\':
-            out.append("\\" + ch)
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-            out.append(f"\\u{ord(ch):04X}")
-        else:
-            out.append(ch)
-    return '"' + "".join(out) + '"'
-
-
-def _short(text: str, limit: int = 80) -> str:
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _show(value: Any) -> str:
-    """A short repr (huge integers and long strings would make a useless error line)."""
-    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**18:
-        return f"<{'negative ' if value < 0 else ''}integer of {value.bit_length()} bits>"
-    try:
-        return _short(repr(value))
-    except (ValueError, RecursionError):  # a nested huge integer, a deeply nested list
-        return f"<{type(value).__name__}>"
+        return "".join(f"{name} = {toml_value(value)}\n" for name, value in self.to_dict().items())
 
 
 def _fail(cfg: Config, name: str, allowed: str) -> None:
-    raise ValueError(f"{name}={_show(getattr(cfg, name))} is invalid; allowed: {allowed}")
+    raise ValueError(f"{name}={show(getattr(cfg, name))} is invalid; allowed: {allowed}")
 
 
 def _check_types(cfg: Config) -> None:
@@ -385,28 +339,6 @@ def _finite(cfg: Config, *names: str) -> None:
     for name in names:
         if not math.isfinite(getattr(cfg, name)):
             _fail(cfg, name, "a finite number")
-
-
-# -- caps on what a config may hold: past them a run would fail late and slowly (a
-# network of 100 000 layers takes long to compile), or print a line as long as the value
-MAX_FILE_BYTES = 1 << 20
-MAX_STRING = 256
-MAX_LAYERS = 64
-MAX_WIDTH = 1 << 16
-
-
-def read_capped(path: Path, what: str) -> bytes:
-    """The bytes of the file ``path`` (``what``: "config file", say), at most MAX_FILE_BYTES.
-
-    Raises:
-      OSError: it cannot be read. ValueError: it is larger.
-    """
-    with Path(path).open("rb") as f:
-        raw = f.read(MAX_FILE_BYTES + 1)
-    if len(raw) > MAX_FILE_BYTES:
-        raise ValueError(f"{what} {str(path)[:200]!r} is larger than {MAX_FILE_BYTES} bytes; "
-                         f"allowed: at most {MAX_FILE_BYTES} bytes")
-    return raw
 
 
 def _check_sizes(cfg: Config) -> None:

@@ -1,6 +1,10 @@
 """``ddpg-jax export``: each exported form against the JAX actor on 10 000 observations, the
 NumPy controller (without jax) in a Gymnasium episode against ``ddpg-jax evaluate``, and
-the bad input (one line, exit 2, nothing written)."""
+the bad input (one line, exit 2, nothing written).
+
+Covers: ddpg_jax/export/__init__.py, ddpg_jax/export/controller.py
+Covers: ddpg_jax/export/onnx_graph.py, ddpg_jax/export/torchscript.py
+"""
 
 import json
 import os

@@ -73,7 +73,7 @@ def run_config(run_dir: Path, fmt: str):
     """
     from ddpg_jax.checkpoint import list_checkpoints
     from ddpg_jax.config import Config
-    from ddpg_jax.rundir import CHECKPOINT_DIR
+    from ddpg_jax.run.rundir import CHECKPOINT_DIR
 
     if not (run_dir / "config.json").is_file():
         raise _allowed("run_dir", str(run_dir), "a run directory written by `ddpg-jax train` "
@@ -104,7 +104,7 @@ def load_actor(run_dir: str | Path, fmt: str = "numpy") -> ExportedActor:
     from ddpg_jax import load_run
     from ddpg_jax.checkpoint import checkpoint_path
     from ddpg_jax.envs import make_env
-    from ddpg_jax.rundir import CHECKPOINT_DIR
+    from ddpg_jax.run.rundir import CHECKPOINT_DIR
 
     run_dir = Path(run_dir)
     run_config(run_dir, fmt)
