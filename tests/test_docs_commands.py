@@ -86,7 +86,7 @@ def test_the_readme_keeps_its_install_and_test_commands():
     readme = (ROOT / "README.md").read_text()
     assert "python -m pip install -e . && ddpg-jax train" in readme
     test_line = ("python -m pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
-                 ' && python -m pip install -e ".[dev,torch,tensorboard,sweep,postgres,box2d,mujoco]"'
+                 ' && python -m pip install -e ".[dev,torch,tensorboard,sweep,postgres,box2d,mujoco,export]"'
                  " && python -m pytest -q -n auto --dist loadscope")
     assert test_line in readme
     assert 'python -m pytest -q -m "not slow" -n auto --dist loadscope' in readme

@@ -115,7 +115,8 @@ def test_constants_match_gymnasium():
     env.close()
     spec = make_jax_env(ENV_ID).spec
     assert ENV_ID in JAX_ENVS and spec.env_id == ENV_ID and spec.extra_metrics == {}
-    assert environments()["device loop"] == ["Pendulum-v1", ENV_ID]  # what `ddpg-jax info` lists
+    # What `ddpg-jax info` lists (a test's probe environment may be registered beside them).
+    assert environments()["device loop"][:2] == ["Pendulum-v1", ENV_ID]
     assert (spec.obs_dim, spec.act_dim, spec.max_episode_steps) == (2, 1, 999)
 
 

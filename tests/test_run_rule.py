@@ -71,7 +71,8 @@ def test_on_device_resume_changes_checkpoint_every_and_keep_checkpoints(tmp_path
     assert main(["train", "--on-device", "--resume", str(root), "--total-steps", "80",
                  "--batch-size", "16"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "allowed: --total-steps, --checkpoint-every, --keep-checkpoints" in err[0]
+    assert len(err) == 1 and ("--batch-size cannot change; allowed with it: --total-steps, "
+                              "--checkpoint-every, --keep-checkpoints") in err[0]
 
 
 @pytest.mark.slow
