@@ -77,19 +77,27 @@ class StopSignals:
     ``signum`` is the first signal received (None until then). The handlers are
     installed only in the main thread (Python's rule), never over an ignored signal
     (``nohup``, or a shell's background job), and the previous ones are restored on
-    exit."""
+    exit. Nested in another (a sweep's worker around each run it trains), it starts
+    with the outer one's signal and hands its own to it, so that neither loses a signal
+    to the other."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.signum: int | None = None
         self.previous: dict[int, Any] = {}
+        self.outer: StopSignals | None = None
 
     def __enter__(self) -> StopSignals:
         if threading.current_thread() is threading.main_thread():
             for s in self.SIGNALS:
-                if signal.getsignal(s) is not signal.SIG_IGN:
-                    self.previous[s] = signal.signal(s, self._handle)
+                current = signal.getsignal(s)
+                if current is signal.SIG_IGN:
+                    continue
+                if isinstance(getattr(current, "__self__", None), StopSignals):
+                    self.outer = current.__self__
+                    self.signum = self.signum or self.outer.signum
+                self.previous[s] = signal.signal(s, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
@@ -100,6 +108,8 @@ class StopSignals:
                 raise KeyboardInterrupt
             raise SystemExit(128 + signum)
         self.signum = signum
+        if self.outer is not None and self.outer.signum is None:
+            self.outer.signum = signum
 
     def __exit__(self, *exc: Any) -> None:
         for s, handler in self.previous.items():

@@ -35,11 +35,13 @@ class RunDirBusy(ValueError):
 class TrainingInterrupted(Exception):
     """SIGINT or SIGTERM stopped training; a checkpoint of the last finished step was written."""
 
-    def __init__(self, signum: int, step: int, checkpoint: Path | None, run_dir: Path):
+    def __init__(self, signum: int, step: int, checkpoint: Path | None, run_dir: Path,
+                 where: str | None = None):
         self.signum, self.step, self.checkpoint, self.run_dir = signum, step, checkpoint, run_dir
         self.exit_code = 128 + signum  # the shell's convention: 130 for SIGINT, 143 for SIGTERM
-        where = f"wrote {checkpoint}" if checkpoint else "no checkpoint written"
-        super().__init__(f"{signal.Signals(signum).name} at step {step}; {where}")
+        if where is None:
+            where = f"at step {step}; " + (f"wrote {checkpoint}" if checkpoint else "no checkpoint written")
+        super().__init__(f"{signal.Signals(signum).name} {where}")
 
 
 class TrainingDiverged(RuntimeError):

@@ -221,6 +221,47 @@ def test_a_killed_worker_is_taken_over_and_finished_trials_stay_byte_identical(t
     assert sorted(t.number for t in study.get_trials() if t.value is not None) == [0, 1, 2]
 
 
+# Two segments of 1000 steps per batch, at the default network sizes: the second (the
+# batch's last) is long enough for the test to signal the worker inside it.
+DEVICE_SWEEP = 'total_steps = 2000\nloop = "device"\nbatch_trials = 2\nseeds = "0"\n'
+DEVICE_BASE = "eval_every = 0\ncheckpoint_every = 1000\neval_episodes = 1\n"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_in_a_batchs_last_segment_stops_the_sweep_and_a_rerun_finishes(tmp_path, signum):
+    path = sweep_file(tmp_path / "g.toml", DEVICE_SWEEP, "actor_lr = [1e-4, 2e-4, 3e-4, 4e-4]\n",
+                      DEVICE_BASE)
+    out = tmp_path / "out"
+    # SIGINT as from a terminal, even where this test runs with it ignored (a background job).
+    worker = _cli("sweep", str(path), "--dir", str(out), "--no-progress",
+                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # Both runs' checkpoints are saved after the first segment, then the last one starts.
+    saved = [out / "trials" / f"trial-{t:04d}" / "seed0" / "checkpoints" / "step-0000001000.npz"
+             for t in (0, 1)]
+    deadline = time.monotonic() + 300
+    while not all(f.exists() for f in saved):
+        assert worker.poll() is None and time.monotonic() < deadline, worker.communicate()[1]
+        time.sleep(0.02)
+    time.sleep(0.5)  # past the check after the saves, well inside the last segment
+    worker.send_signal(signum)
+    sent = time.monotonic()
+    _, err = worker.communicate(timeout=300)
+    assert worker.returncode == 128 + signum, err
+    assert time.monotonic() - sent < 60, err
+    assert _trained(err) == [0, 1] and "SIGTERM at step 2000" in err.replace("SIGINT", "SIGTERM"), err
+    assert f"continue with the same command: ddpg-jax sweep {path} --dir {out} --no-progress" in err, err
+    assert not (out / "trials" / "trial-0000" / "trial.json").exists()
+    if signum == signal.SIGINT:
+        return
+    again = _cli("sweep", str(path), "--dir", str(out), "--no-progress")
+    _, err = again.communicate(timeout=600)
+    assert again.returncode == 0, err
+    assert sorted(_trained(err)) == [0, 1, 2, 3], err  # each remaining trial once
+    study = _study(f"sqlite:///{out / 'study.db'}", "g")
+    assert sorted(t.number for t in study.get_trials() if t.value is not None) == [0, 1, 2, 3]
+
+
 @pytest.mark.slow
 def test_a_trial_that_raises_is_recorded_as_failed_and_the_sweep_goes_on(tmp_path, capsys):
     # A buffer of 10^9 transitions passes the config's checks but not the memory check.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -72,7 +73,8 @@ def _sweep(argv: list[str]) -> int:
         return 1
     except TrainingInterrupted as e:
         print(f"ddpg-jax sweep: interrupted: {e}; the trials in progress run again from their "
-              f"start; continue with the same command", file=sys.stderr)
+              f"start; continue with the same command: {shlex.join(['ddpg-jax', 'sweep', *argv])}",
+              file=sys.stderr)
         return e.exit_code
     best = result["best"]
     text = (f"best trial {best['number']}: {best['value']:.2f} with "

@@ -152,6 +152,9 @@ class BatchLoop:
             if not evals or evals[-1]["step"] != base.total_steps:
                 # Resumed after the last checkpoint: the final evaluation it dropped.
                 self.write_eval(base.total_steps, self.evaluate_all(self.policies()))
+            if signals.signum:  # in the last segment: stop before the outputs, as the host loop
+                raise TrainingInterrupted(signals.signum, self.step, self.last_saved[self.live()[0]],
+                                          self.root)
         results = self.finish(host if host is not None else jax.tree.map(np.array, self.carry))
         if self.diverged:
             raise TrainingDiverged(self.diverged_text())

@@ -304,6 +304,20 @@ class Claims:
                                          t.c.worker == self.worker).values(done=True))
         self.mine.pop(trial, None)
 
+    def release(self) -> None:
+        """Marks this worker's unfinished claims as given up: any worker takes them over at
+        once (``take_over``), on this machine or another, without waiting ``stale_seconds``."""
+        import sqlalchemy as sa
+
+        self._stop.set()  # no heartbeat after this one
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        t = _CLAIMS.table
+        if self.mine:
+            self._execute(sa.update(t).where(t.c.study == self.study, t.c.worker == self.worker,
+                                             t.c.trial.in_(list(self.mine))).values(heartbeat=0.0))
+        self.mine.clear()
+
     def beat(self) -> None:
         import sqlalchemy as sa
 

@@ -10,15 +10,17 @@ run directory, ``SWEEP_DIR/trials/trial-NNNN/seedS``; each trial's summary is
 ``trial.json`` beside them.
 
 A batch that raises is retried one trial at a time, so that one bad trial (a diverged
-run, say) fails alone, recorded as failed with its error. Stopped (Ctrl-C, a crash, a
-killed machine), a worker leaves its claims unfinished; the next worker takes them over
-and trains those trials again from the start. Finished trials are never run again.
+run, say) fails alone, recorded as failed with its error. Ctrl-C or SIGTERM stops a
+worker at the next segment's end (exit 130 or 143); stopped so or otherwise (a crash, a
+killed machine), it leaves its claims unfinished; the next worker takes them over and
+trains those trials again from the start. Finished trials are never run again.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -30,7 +32,7 @@ import numpy as np
 
 from ddpg_jax.atomic import write_atomic
 from ddpg_jax.config import Config
-from ddpg_jax.console import TrainingInterrupted
+from ddpg_jax.console import StopSignals, TrainingInterrupted
 from ddpg_jax.hyperparams import structure_of
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import bootstrap_ci
@@ -90,7 +92,17 @@ class Worker:
 
     # -- training ----------------------------------------------------------------------
     def run(self) -> None:
-        while True:
+        """Trains claimed trials until none is left. SIGINT/SIGTERM stop it at the next
+        segment's end or between batches, its claims released for a rerun to take over."""
+        with StopSignals() as signals:
+            try:
+                self.work(signals)
+            except TrainingInterrupted:
+                self.claims.release()
+                raise
+
+    def work(self, signals: StopSignals) -> None:
+        while not signals.signum:
             trials = self.claim(self.spec.batch_trials)
             if not trials:
                 if not self.unfinished():
@@ -98,8 +110,12 @@ class Worker:
                 time.sleep(POLL_SECONDS)  # others' trials: wait, and take them over if they stop
                 continue
             for group in self.groups(trials):
+                if signals.signum:
+                    break
                 self.train_group(group)
                 self.report_progress()
+        if signals.signum:  # it came between two batches
+            raise TrainingInterrupted(signals.signum, 0, None, self.sweep_dir, where="between batches")
         self.baseline()
 
     def groups(self, trials) -> list[list[tuple[Any, dict]]]:
@@ -318,6 +334,12 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
     try:
         with Claims(storage, name, retry=retry, **kwargs) as claims:
             Worker(spec, sweep_dir, study, claims, progress=progress, quiet=quiet).run()
+    except TrainingInterrupted as e:
+        if e.signum == signal.SIGTERM:  # SIGINT from a terminal reaches them already
+            for c in children:
+                if c.poll() is None:
+                    c.send_signal(signal.SIGTERM)
+        raise
     finally:
         codes = [c.wait() for c in children]
     if any(codes):
