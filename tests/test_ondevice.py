@@ -12,7 +12,7 @@ the losses, 8e-14 in the parameters): the gap is float32's rounding, not a diffe
 semantics. Everything the host driver does (segments, interrupts, resume) is bitwise.
 
 Covers: ddpg_jax/ondevice/batch.py, ddpg_jax/ondevice/driver.py, ddpg_jax/ondevice/scan.py
-Covers: ddpg_jax/cli/values.py, ddpg_jax/seed_ranges.py
+Covers: ddpg_jax/cli/values.py, ddpg_jax/seed_ranges.py, ddpg_jax/ondevice/batch_loop.py
 """
 
 import json
@@ -36,7 +36,7 @@ from ddpg_jax.hyperparams import check_same_structure, stack_hyperparams
 from ddpg_jax.ondevice import make_runner, seed_keys, train, train_many
 from ddpg_jax.ondevice.batch import check_memory, combinations
 from ddpg_jax.ondevice.driver import resume_batch, train_runs
-from ddpg_jax.run import load_run
+from ddpg_jax.run import load_run, write_batch
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.train_step import train_step_for
 
@@ -207,6 +207,61 @@ def test_run_dirs_evaluate_in_gymnasium(tmp_path, capsys):
     # The host loop's --resume names the command that continues a batch.
     assert main(["train", "--resume", str(run), "--total-steps", "600"]) == 2
     assert "--on-device --resume" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_signal_in_the_last_segment_stops_before_the_outputs_and_resume_finishes(tmp_path):
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as above
+    try:
+        whole = _batch(TINY, tmp_path / "whole")
+
+        def interrupt(step):
+            if step == TINY.total_steps:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        with pytest.raises(TrainingInterrupted) as stopped:
+            _batch(TINY, tmp_path / "stopped", on_segment=interrupt)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert stopped.value.step == TINY.total_steps and stopped.value.exit_code == 143
+    assert not (tmp_path / "stopped" / "seed0" / "eval.json").exists()
+    configs, names = resume_batch(tmp_path / "stopped")
+    again = train_runs(configs, tmp_path / "stopped", names, resume=True, quiet=True)
+    assert [r["returns"] for r in again] == [r["returns"] for r in whole]
+    for name in names:
+        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
+            assert (tmp_path / "stopped" / name / f).read_bytes() == (tmp_path / "whole" / name / f).read_bytes()
+
+
+def test_each_run_of_a_batch_records_its_batch_and_evaluate_and_resume_ignore_it(tmp_path, capsys):
+    root = tmp_path / "runs"
+    args = ["train", "--on-device", "--seeds", "0-1", "--actor-lr", "1e-4,3e-4", "--run-dir",
+            str(root), "--no-progress", "--total-steps", "200", "--eval-every", "0",
+            "--hidden-sizes", "32", "32", "--buffer-size", "2000", "--batch-size", "32",
+            "--learning-starts", "64", "--eval-episodes", "1", "--checkpoint-every", "100"]
+    assert main(args) == 0
+    names = json.loads((root / "ondevice.json").read_text())["runs"]
+    runs = [{"name": n, "seed": s, "actor_lr": lr} for lr in (1e-4, 3e-4) for n, s in
+            ((f"seed{s}-actor_lr{lr!r}", s) for s in (0, 1))]
+    assert [r["name"] for r in runs] == names
+    for name in names:
+        batch = json.loads((root / name / "batch.json").read_text())
+        assert batch["run"] == name and batch["runs"] == runs and "resumed" not in batch
+        assert "float32 rounding" in batch["note"] and "rerunning its batch" in batch["note"]
+    capsys.readouterr()
+    assert main(["evaluate", str(root / names[1]), "--json"]) == 0
+    assert main(["train", "--on-device", "--resume", str(root), "--total-steps", "300",
+                 "--no-progress"]) == 0
+    assert json.loads((root / names[0] / "batch.json").read_text())["runs"] == runs
+    # A resume of fewer runs (the diverged ones left out) adds its membership.
+    write_batch(tmp_path, "seed0", runs[:1], 300)
+    write_batch(tmp_path, "seed0", runs[:1], 400)
+    assert "resumed" not in json.loads((tmp_path / "batch.json").read_text())
+    write_batch(tmp_path, "seed0", runs, 0)
+    write_batch(tmp_path, "seed0", runs[:1], 300)
+    write_batch(tmp_path, "seed0", runs[:1], 400)
+    batch = json.loads((tmp_path / "batch.json").read_text())
+    assert batch["runs"] == runs and batch["resumed"] == [{"from_step": 300, "runs": runs[:1]}]
 
 
 @pytest.mark.parametrize("changes", [{"buffer": "prioritized"}, {"n_step": 3},

@@ -51,6 +51,15 @@ def stacked_hyperparams(configs: list[Config]) -> Any:
     return stack_hyperparams(configs)
 
 
+def membership(configs: list[Config], names: list[str]) -> list[dict[str, Any]]:
+    """Each run of a batch, in order: its name, seed and the values of the fields that
+    vary in the batch (``run.files.write_batch``)."""
+    first = configs[0]
+    varying = [n for n in HYPER_FIELDS if any(getattr(c, n) != getattr(first, n) for c in configs)]
+    return [{"name": name, "seed": c.seed, **{n: getattr(c, n) for n in varying}}
+            for c, name in zip(configs, names, strict=True)]
+
+
 def check_memory(config: Config, runs: int, obs_dim: int, act_dim: int,
                  available: int | None) -> None:
     """Refuses a batch that cannot fit in ``available`` bytes, naming the field to shrink

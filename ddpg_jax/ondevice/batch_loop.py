@@ -21,9 +21,9 @@ from ddpg_jax.console import Progress, StopSignals
 from ddpg_jax.envs import jax_env_template
 from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
 from ddpg_jax.evaluation import evaluate
-from ddpg_jax.ondevice.batch import stacked_hyperparams
+from ddpg_jax.ondevice.batch import membership, stacked_hyperparams
 from ddpg_jax.ondevice.scan import Carry, runs_sharding, seed_keys, segments
-from ddpg_jax.run.files import write_config, write_outputs
+from ddpg_jax.run.files import write_batch, write_config, write_outputs
 from ddpg_jax.run.health import ADVICE, diverged_message, divergence, write_diverged
 from ddpg_jax.run.payload import JAX, Counters, save_payload, template
 from ddpg_jax.run.resume import ResumePoint, commit_point, read_point
@@ -65,7 +65,7 @@ class BatchLoop:
 
     def start(self, resume: bool, overwrite: bool, manifest: bool) -> None:
         """The batch's first carry (new runs, or their newest checkpoints), its step and
-        each run's counters; writes each ``config.json`` and the manifest."""
+        each run's counters; writes each ``config.json``, ``batch.json`` and the manifest."""
         if resume:
             self.carry, self.step, self.counters = self.load()
         else:
@@ -77,8 +77,10 @@ class BatchLoop:
             self.step, self.counters = 0, [Counters() for _ in self.configs]
         if self.sharding is not None:
             self.carry = jax.device_put(self.carry, self.sharding)
-        for run_dir, config in zip(self.run_dirs, self.configs, strict=True):
+        runs = membership(self.configs, self.names)
+        for run_dir, config, name in zip(self.run_dirs, self.configs, self.names, strict=True):
             write_config(run_dir, config)
+            write_batch(run_dir, name, runs, self.step)
         if manifest:
             write_atomic(self.root / MANIFEST, json.dumps({"runs": list(self.names)}, indent=2) + "\n")
 

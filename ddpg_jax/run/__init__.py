@@ -2,8 +2,8 @@
 
 - ``rundir``: the run directory, the rule that an earlier run is never replaced by
   accident, and the lock that keeps a second writer out;
-- ``files``: ``config.json`` and the final outputs (``eval.json``, ``rewards.png``,
-  ``timing.json``);
+- ``files``: ``config.json``, an on-device run's ``batch.json`` and the final outputs
+  (``eval.json``, ``rewards.png``, ``timing.json``);
 - ``payload``: the one checkpoint format (train state, next action, observation, the
   loop's ``Counters``, a Gymnasium snapshot or a JAX environment state);
 - ``rule``: what may change on ``--resume`` (``RESUME_MUTABLE``) and when a run is done;
@@ -17,6 +17,7 @@ from ddpg_jax.lazy import lazy_exports
 # Imported on first use: the run directory's helpers need neither jax nor gymnasium.
 _EXPORTS = {
     "read_config": "ddpg_jax.run.files",
+    "write_batch": "ddpg_jax.run.files",
     "write_config": "ddpg_jax.run.files",
     "write_outputs": "ddpg_jax.run.files",
     "TrainingDiverged": "ddpg_jax.errors",

@@ -1,5 +1,6 @@
-"""A run's own files besides its metrics and checkpoints: ``config.json`` first, and the
-final outputs ``eval.json``, ``rewards.png`` and ``timing.json`` last (``FINAL_FILES``).
+"""A run's own files besides its metrics and checkpoints: ``config.json`` first (and, for
+a run of an on-device batch, ``batch.json``), and the final outputs ``eval.json``,
+``rewards.png`` and ``timing.json`` last (``FINAL_FILES``).
 
 Every loop writes them here, from the run's evaluation history: ``eval.json`` is the
 final evaluation with the run's ``convergence_step`` and ``best_mean_return``;
@@ -9,6 +10,7 @@ reproducible bit for bit.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Any
@@ -19,11 +21,47 @@ from ddpg_jax.evaluation import convergence_step
 from ddpg_jax.plotting import plot_runs
 
 CONFIG_FILE = "config.json"
+BATCH_FILE = "batch.json"
+BATCH_NOTE = (
+    "the runs of an on-device batch advance together, in one vmapped call per segment; "
+    "batch-mates change the float32 rounding of its batched matmuls, so this run's config "
+    "and seed alone give other numbers: reproducing it means rerunning its batch (these "
+    "runs, in this order, from config.json with each one's seed and values)"
+)
 
 
 def write_config(run_dir: Path, config: Config) -> None:
     """``run_dir/config.json``: the run's config."""
     write_atomic(run_dir / CONFIG_FILE, json.dumps(config.to_dict(), indent=2) + "\n")
+
+
+def write_batch(run_dir: Path, name: str, runs: list[dict[str, Any]], step: int) -> None:
+    """``run_dir/batch.json``: the batch run ``name`` trains in, what reproducing it takes.
+
+    Evaluation and ``--resume`` read only ``config.json`` and the checkpoints; this file
+    is a record. A resume from ``step`` whose batch differs (its diverged runs left out)
+    adds the new membership under ``resumed``.
+
+    Args:
+      run_dir: the run's directory.
+      name: the run's name in the batch.
+      runs: every run of the batch in order, ``{"name", "seed", **varying values}``.
+      step: the env step the batch starts (0) or resumes from.
+    """
+    path = run_dir / BATCH_FILE
+    record: dict[str, Any] = {"run": name, "note": BATCH_NOTE, "runs": runs}
+    earlier = None
+    if step:
+        with contextlib.suppress(OSError, ValueError):  # missing or unreadable: write anew
+            earlier = json.loads(path.read_text())
+    if isinstance(earlier, dict) and isinstance(earlier.get("runs"), list):
+        resumed = list(earlier.get("resumed") or [])
+        if (resumed[-1].get("runs") if resumed else earlier["runs"]) != runs:
+            resumed.append({"from_step": step, "runs": runs})
+        record["runs"] = earlier["runs"]
+        if resumed:
+            record["resumed"] = resumed
+    write_atomic(path, json.dumps(record, indent=2, allow_nan=False) + "\n")
 
 
 def read_config(run_dir: str | Path) -> Config:

@@ -21,7 +21,7 @@ from ddpg_jax.errors import RunDirBusy  # noqa: F401 (importable from here too)
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "eval.json", "checkpoints",
              "checkpoint.npz", "rewards.png", "timing.json", "tensorboard",  # tracking.TENSORBOARD_DIR
-             "diverged.json")  # health.DIVERGED_FILE
+             "diverged.json", "batch.json")  # health.DIVERGED_FILE, files.BATCH_FILE
 CHECKPOINT_DIR = "checkpoints"
 # Written last, in this order: a run that has all of them has finished.
 FINAL_FILES = ("eval.json", "rewards.png", "timing.json")
