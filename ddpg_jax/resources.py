@@ -24,11 +24,21 @@ def available_memory() -> int | None:
         return None
 
 
-def memory_parts(config: Config, obs_dim: int, act_dim: int, runs: int = 1) -> dict[str, int]:
-    """Bytes ``runs`` runs of ``config`` need, by the field that sizes each part: a rough
-    upper estimate of the buffer, eight float32 copies of the parameters (online, target,
-    two Adam moments, gradients, updates, ...) and a dozen batch-sized activations per
-    hidden unit."""
+# The process's own resident memory before any run's arrays: Python, jax, flax,
+# gymnasium, XLA's compiler and the compiled segments (measured: docs/benchmarks.md,
+# "Memory", with a margin).
+PROCESS_BYTES = 576 * 2**20
+
+
+def memory_parts(config: Config, obs_dim: int, act_dim: int, runs: int = 1, *,
+                 on_device: bool = False) -> dict[str, int]:
+    """Bytes ``runs`` runs of ``config`` need besides the process (``PROCESS_BYTES``), by
+    the field that sizes each part: an upper estimate of the buffer, eight float32 copies
+    of the parameters (online, target, two Adam moments, gradients, updates, ...) and a
+    dozen batch-sized activations per hidden unit. ``on_device``: a batch of the device
+    loop holds its carry (buffer, parameters, targets, moments) twice more: the copy XLA
+    makes of it for a segment's loop, and the host copy the driver keeps after each
+    segment (measured: docs/benchmarks.md, "Memory")."""
     o, a = obs_dim, act_dim
     hidden = config.hidden_sizes
 
@@ -39,17 +49,25 @@ def memory_parts(config: Config, obs_dim: int, act_dim: int, runs: int = 1) -> d
     # Per slot: obs, action, reward, next_obs, terminated, episode_end, and for
     # prioritized replay about 8/7 sum-tree nodes (rounded up to 2).
     slot = 2 * o + a + 3 + 2 * (config.buffer == "prioritized")
+    carries = 3 if on_device else 1
     return {
-        "buffer_size": runs * 4 * config.buffer_size * slot,
-        "hidden_sizes": runs * 4 * 8 * (mlp(o, a) + mlp(o + a, 1)),
+        "buffer_size": runs * carries * 4 * config.buffer_size * slot,
+        "hidden_sizes": runs * 4 * (8 + 4 * (carries - 1)) * (mlp(o, a) + mlp(o + a, 1)),
         "batch_size": runs * 4 * 12 * config.batch_size * (sum(hidden) + o + a),
     }
 
 
+def memory_estimate(config: Config, obs_dim: int, act_dim: int, runs: int = 1, *,
+                    on_device: bool = False) -> int:
+    """Bytes of the process at its peak: ``PROCESS_BYTES`` and ``memory_parts``."""
+    return PROCESS_BYTES + sum(memory_parts(config, obs_dim, act_dim, runs, on_device=on_device).values())
+
+
 def over_budget(config: Config, parts: dict[str, int], available: int | None) -> tuple[str, str, int] | None:
-    """``(field, its value as shown, total bytes)`` where ``parts`` exceed 80% of
-    ``available`` (the field of the largest part), else None."""
-    total = sum(parts.values())
+    """``(field, its value as shown, total bytes)`` where ``parts`` and the process
+    (``PROCESS_BYTES``) exceed 80% of ``available`` (the field of the largest part), else
+    None."""
+    total = PROCESS_BYTES + sum(parts.values())
     if available is None or total <= 0.8 * available:
         return None
     field = max(parts, key=parts.get)

@@ -66,9 +66,9 @@ def check_memory(config: Config, runs: int, obs_dim: int, act_dim: int,
     (or the number of runs).
 
     Raises:
-      ValueError: the total is over 80% of ``available``.
+      ValueError: the total (``resources.memory_estimate``) is over 80% of ``available``.
     """
-    found = over_budget(config, memory_parts(config, obs_dim, act_dim, runs), available)
+    found = over_budget(config, memory_parts(config, obs_dim, act_dim, runs, on_device=True), available)
     if not found:
         return
     field, shown, total = found
