@@ -51,15 +51,24 @@ def stacked_hyperparams(configs: list[Config]) -> Any:
     return stack_hyperparams(configs)
 
 
+def membership(configs: list[Config], names: list[str]) -> list[dict[str, Any]]:
+    """Each run of a batch, in order: its name, seed and the values of the fields that
+    vary in the batch (``run.files.write_batch``)."""
+    first = configs[0]
+    varying = [n for n in HYPER_FIELDS if any(getattr(c, n) != getattr(first, n) for c in configs)]
+    return [{"name": name, "seed": c.seed, **{n: getattr(c, n) for n in varying}}
+            for c, name in zip(configs, names, strict=True)]
+
+
 def check_memory(config: Config, runs: int, obs_dim: int, act_dim: int,
                  available: int | None) -> None:
     """Refuses a batch that cannot fit in ``available`` bytes, naming the field to shrink
     (or the number of runs).
 
     Raises:
-      ValueError: the total is over 80% of ``available``.
+      ValueError: the total (``resources.memory_estimate``) is over 80% of ``available``.
     """
-    found = over_budget(config, memory_parts(config, obs_dim, act_dim, runs), available)
+    found = over_budget(config, memory_parts(config, obs_dim, act_dim, runs, on_device=True), available)
     if not found:
         return
     field, shown, total = found
