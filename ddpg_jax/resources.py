@@ -27,7 +27,7 @@ def available_memory() -> int | None:
 # The process's own resident memory before any run's arrays: Python, jax, flax,
 # gymnasium, XLA's compiler and the compiled segments (measured: docs/benchmarks.md,
 # "Memory", with a margin).
-PROCESS_BYTES = 576 * 2**20
+PROCESS_BYTES = 640 * 2**20
 
 
 def memory_parts(config: Config, obs_dim: int, act_dim: int, runs: int = 1, *,

@@ -6,7 +6,7 @@ Usage:
     python experiments/bench/memory_peak.py [--runs 1 8 64] [--total-steps 1500] [--out FILE.json]
 
 Each count of runs trains in a fresh process (seeds 0..N-1, ``--eval-every 500``), which
-reports its own peak resident set size (``getrusage(RUSAGE_SELF).ru_maxrss``) when the
+reports its own peak resident set size (``VmHWM`` in ``/proc/self/status``) when the
 command has returned: everything the run held at any moment, the process's own imports
 and compiled code included. The compilation cache (``DDPG_JAX_CACHE_DIR``) matters: where
 it holds the shapes, XLA's compiler never runs and the peak is lower.
@@ -25,11 +25,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# Runs the CLI in this process, then prints its peak RSS in bytes (Linux gives KiB).
-PEAK = ("import json, resource, sys\n"
+# Runs the CLI in this process, then prints its peak RSS in bytes: VmHWM of
+# /proc/self/status (KiB), the high-water mark of this program's own memory. (getrusage's
+# ru_maxrss is kept across execve on Linux, so it would report the parent's size where a
+# large process, a test runner say, started this one.)
+PEAK = ("import json, sys\n"
         "from ddpg_jax.cli import main\n"
         "code = main(sys.argv[1:])\n"
-        "print(json.dumps({'code': code, 'peak': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))\n")
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM:')][0].split()[1]\n"
+        "print(json.dumps({'code': code, 'peak': int(hwm) * 1024}))\n")
 
 
 def peak_rss(runs: int, total_steps: int, run_dir: Path, extra: list[str] = ()) -> int:
