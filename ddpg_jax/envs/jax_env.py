@@ -64,6 +64,28 @@ class JaxEnv(NamedTuple):
     spec: JaxEnvSpec
 
 
+class StateEnv(NamedTuple):
+    """A JAX port of a Gymnasium task with a plain state (Pendulum, MountainCar): pure
+    functions and the constants an agent needs; its module's ``make_*_env`` wraps it in
+    the ``JaxEnv`` interface.
+
+    ``reset(key) -> (state, obs)``, ``reset_to(*state_values, t=0) -> (state, obs)`` (the
+    values of Gymnasium's ``unwrapped.state``), ``step(state, action) -> (state, obs,
+    reward, terminated, truncated)``, ``observe(state) -> obs``. ``obs_dim``, ``act_dim``,
+    ``action_low`` and ``action_high`` have the names and meaning of ``EnvSpec``'s fields.
+    """
+
+    reset: Any
+    reset_to: Any
+    step: Any
+    observe: Any
+    obs_dim: int
+    act_dim: int
+    action_low: np.ndarray  # [act_dim]
+    action_high: np.ndarray  # [act_dim]
+    max_episode_steps: int
+
+
 def jax_env_template(env: JaxEnv) -> dict[str, Any]:
     """The shapes of what a checkpoint stores of a JAX environment: ``{"state", "key"}``."""
     state, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0))

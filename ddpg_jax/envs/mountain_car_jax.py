@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.envs.jax_env import JaxEnv, JaxEnvSpec
+from ddpg_jax.envs.jax_env import JaxEnv, JaxEnvSpec, StateEnv
 
 ENV_ID = "MountainCarContinuous-v0"
 MIN_ACTION = -1.0
@@ -66,24 +66,7 @@ class MountainCarState(NamedTuple):
     t: jax.Array
 
 
-class MountainCar(NamedTuple):
-    """A JAX ``MountainCarContinuous-v0``: pure functions and the constants an agent needs.
-
-    ``reset(key) -> (state, obs)``, ``reset_to(position, velocity, t=0) -> (state, obs)``,
-    ``step(state, action) -> (state, obs, reward, terminated, truncated)``,
-    ``observe(state) -> obs``. ``obs_dim``, ``act_dim``, ``action_low`` and ``action_high``
-    have the names and meaning of ``EnvSpec``'s fields.
-    """
-
-    reset: Any
-    reset_to: Any
-    step: Any
-    observe: Any
-    obs_dim: int
-    act_dim: int
-    action_low: np.ndarray  # [act_dim]
-    action_high: np.ndarray  # [act_dim]
-    max_episode_steps: int
+MountainCar = StateEnv  # the JAX ``MountainCarContinuous-v0``'s functions and constants
 
 
 def make_mountain_car(goal_velocity: float = GOAL_VELOCITY,

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.envs.jax_env import JaxEnv, JaxEnvSpec
+from ddpg_jax.envs.jax_env import JaxEnv, JaxEnvSpec, StateEnv
 
 MAX_SPEED = 8.0
 MAX_TORQUE = 2.0
@@ -63,24 +63,7 @@ class PendulumState(NamedTuple):
     t: jax.Array
 
 
-class Pendulum(NamedTuple):
-    """A JAX ``Pendulum-v1``: pure functions and the constants an agent needs.
-
-    ``reset(key) -> (state, obs)``, ``reset_to(theta, thetadot, t=0) -> (state, obs)``,
-    ``step(state, action) -> (state, obs, reward, terminated, truncated)``,
-    ``observe(state) -> obs``. ``obs_dim``, ``act_dim``, ``action_low`` and ``action_high``
-    have the names and meaning of ``EnvSpec``'s fields.
-    """
-
-    reset: Any
-    reset_to: Any
-    step: Any
-    observe: Any
-    obs_dim: int
-    act_dim: int
-    action_low: np.ndarray  # [act_dim]
-    action_high: np.ndarray  # [act_dim]
-    max_episode_steps: int
+Pendulum = StateEnv  # the JAX ``Pendulum-v1``'s functions and constants
 
 
 def angle_normalize(x: jax.Array) -> jax.Array:
