@@ -52,6 +52,8 @@ BAD = [
     ('total_steps = 100\nsampler = "random"\n', None, "[sweep].trials", "is required"),
     ("total_steps = 100\n", "actor_lr = [-1.0]\n", "[space].actor_lr", "actor_lr=-1.0 is invalid"),
     ('total_steps = 100\nseeds = "3-1"\n', None, "[sweep].seeds", "invalid"),
+    ("total_steps = 100\nseeds = [0, 1, 0]\n", None, "[sweep].seeds", "names seed 0 twice; allowed: each seed once"),
+    ('total_steps = 100\nseeds = "0-2,1"\n', None, "[sweep].seeds", "twice"),
 ]
 
 

@@ -218,15 +218,19 @@ def _seeds(seeds: Any, fail) -> tuple[int, ...]:
     count = len(seeds) if isinstance(seeds, list) else _seed_count(str(seeds))
     if count > MAX_SEEDS:
         fail("[sweep].seeds", f"{_brief(seeds)} names {count} seeds; allowed: at most {MAX_SEEDS}")
+    if isinstance(seeds, list):
+        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+            fail("[sweep].seeds", f"{_brief(seeds)} is invalid; allowed: e.g. \"0-7\", \"0,3,5\" or a "
+                 "list of non-negative integers")
+        twice = next((s for i, s in enumerate(seeds) if s in seeds[:i]), None)
+        if twice is not None:
+            fail("[sweep].seeds", f"{_brief(seeds)} names seed {twice} twice; allowed: each seed once")
+        return tuple(seeds)
     try:
-        if isinstance(seeds, list):
-            if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
-                raise ValueError
-            return tuple(dict.fromkeys(seeds))
         return tuple(parse_seeds(str(seeds)))
-    except ValueError:
-        fail("[sweep].seeds", f"{_brief(seeds)} is invalid; allowed: e.g. \"0-7\", \"0,3,5\" or a "
-             "list of non-negative integers")
+    except ValueError as e:  # parse_seeds names the fault: "seeds='0,0' names seed 0 twice; ..."
+        fail("[sweep].seeds", f"{_brief(seeds)} is invalid ({str(e).split('; ')[0]}); allowed: e.g. "
+             "\"0-7\", \"0,3,5\" or a list of non-negative integers, each seed once")
 
 
 def _seed_count(text: str) -> int:
