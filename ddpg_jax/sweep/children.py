@@ -8,7 +8,9 @@ command line, which every user of the machine can read in ``/proc``.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
+import threading
 import sys
 from pathlib import Path
 
@@ -34,3 +36,32 @@ def spawn_workers(n: int, spec: SweepSpec, sweep_dir: Path, url: str, name: str,
     if stale_seconds is not None:
         argv += ["--stale-seconds", repr(stale_seconds)]
     return [subprocess.Popen(argv, env=env) for _ in range(n)]
+
+
+def wait_for(children: list[subprocess.Popen]) -> tuple[list[int], int]:
+    """Waits for every child worker: their exit statuses, and the signal that came meanwhile
+    (0 if none).
+
+    A SIGINT or SIGTERM while waiting is handed on to the children still running (each
+    stops between batches and releases its claims) and the wait goes on, so no worker is
+    orphaned and the caller can say the sweep was interrupted, not that workers failed.
+    """
+    came: list[int] = []
+    if not children:
+        return [], 0
+
+    def forward(signum, _frame):
+        came.append(signum)
+        for c in children:
+            if c.poll() is None:
+                c.send_signal(signum)
+
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        handlers = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        codes = [c.wait() for c in children]
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    return codes, came[0] if came else 0

@@ -36,7 +36,7 @@ from ddpg_jax.console import StopSignals, TrainingInterrupted
 from ddpg_jax.hyperparams import structure_of
 from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import bootstrap_ci
-from ddpg_jax.sweep.children import WorkersFailed, spawn_workers
+from ddpg_jax.sweep.children import WorkersFailed, spawn_workers, wait_for
 from ddpg_jax.sweep.layout import TRIAL_SUMMARY, TRIALS_DIR, run_dir, run_name, trial_dir
 from ddpg_jax.sweep.retry import Retry, StorageUnavailable, retrying
 from ddpg_jax.sweep.spec import SweepSpec
@@ -341,7 +341,9 @@ def run_sweep(spec: SweepSpec, sweep_dir: str | Path, url: str, *, study_name: s
                     c.send_signal(signal.SIGTERM)
         raise
     finally:
-        codes = [c.wait() for c in children]
+        codes, signum = wait_for(children)
+    if signum:  # it came after this worker's last batch, while the others finished theirs
+        raise TrainingInterrupted(signum, 0, None, sweep_dir, where="while the other workers finished")
     if any(codes):
         raise WorkersFailed(f"{sum(bool(c) for c in codes)} of the {len(children)} other workers "
                             f"failed (exit status {codes}; their errors are above)")
