@@ -10,8 +10,8 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import threading
 import sys
+import threading
 from pathlib import Path
 
 from ddpg_jax.errors import WorkersFailed  # noqa: F401 (importable from here too)
