@@ -24,7 +24,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "ddpg_jax"
 # importers fit (marked "placed").
 FLOORS: dict[str, float] = {
     # 0: import nothing of the package (placed)
-    "lazy": 0, "replay_settings": 0, "pixel_format": 0, "config_text": 0,
+    "lazy": 0, "replay_settings": 0, "pixel_format": 0, "config_text": 0, "batch_chunks": 0,
+    "host_devices": 0,
     # 1
     "config": 1, "networks": 1, "optim": 1, "noise": 1, "replay": 1, "envs": 1, "stats": 1,
     "runlog": 1, "errors": 1,

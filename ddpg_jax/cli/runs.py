@@ -103,13 +103,17 @@ def _parity(argv: list[str]) -> int:
 
 def _info(argv: list[str]) -> int:
     argparse.ArgumentParser(prog="ddpg-jax info", description=COMMANDS["info"]).parse_args(argv)
+    from ddpg_jax import host_devices
     from ddpg_jax.info import collect
 
+    chosen = host_devices.configure()  # what a batched command chooses, before jax is imported
     found = collect()
     for name, version in found["versions"].items():
         print(f"{name:<13} {version or 'not installed'}")
     print(f"{'backend':<13} {found['backend']}")
     print(f"{'devices':<13} {', '.join(found['devices'])}")
+    print(f"{'host devices':<13} {host_devices.describe(chosen)}; for the batched commands "
+          "(train --on-device, sweep)")
     cache = found["compilation_cache"]
     print(f"{'compile cache':<13} {cache or f'off ({compile_cache.ENV_VAR}=off)'}")
     for loop, env_ids in found["environments"].items():

@@ -50,6 +50,9 @@ def _sweep(argv: list[str]) -> int:
         raise ValueError(f"--workers={args.workers} is invalid; allowed: a positive integer")
     if args.stale_seconds is not None and not args.stale_seconds > 0:
         raise ValueError(f"--stale-seconds={args.stale_seconds} is invalid; allowed: a positive number")
+    from ddpg_jax import host_devices
+
+    host_devices.configure()  # before jax is imported: batches shard over the cores
     _need_optuna()
     from ddpg_jax.sweep.spec import load_spec
     from ddpg_jax.sweep.storage import resolve_url

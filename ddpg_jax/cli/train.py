@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ddpg_jax import compile_cache
+from ddpg_jax import compile_cache, host_devices
 from ddpg_jax.cli.args import COMMANDS, _Parser, add_config_flags, config_changes, flag
 from ddpg_jax.cli.values import parse_seeds
 from ddpg_jax.config import Config
@@ -147,6 +147,7 @@ def _train_on_device(args: argparse.Namespace, changes: dict[str, Any]) -> int:
     for option, on in (("--track", args.track), ("--print-config", args.print_config)):
         if on:
             raise ValueError(f"{option} is the host loop's; allowed: {option} without --on-device")
+    host_devices.configure()  # before jax is imported: a chunk's runs shard over the cores
     configs, names, root = _device_runs(args, changes)
     compile_cache.enable(args.compile_cache)
     from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
