@@ -6,6 +6,7 @@ Covers: ddpg_jax/cli/train.py, ddpg_jax/info.py, ddpg_jax/lazy.py
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -134,8 +135,10 @@ def test_version_and_info():
     r = cli("info")
     assert r.returncode == 0, r.stderr
     for name in ("jax", "jaxlib", "ml_dtypes", "flax", "optax", "gymnasium", "torch", "devices",
-                 "compile cache"):
+                 "host devices", "compile cache"):
         assert any(line.startswith(name + " ") for line in r.stdout.splitlines()), name
+    # What the batched commands choose, and why (ddpg_jax.host_devices).
+    assert re.search(r"^host devices +\d+ \(", r.stdout, re.M), r.stdout
 
 
 def test_training_imports_neither_matplotlib_nor_torch_up_front():

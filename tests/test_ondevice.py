@@ -247,7 +247,7 @@ def test_each_run_of_a_batch_records_its_batch_and_evaluate_and_resume_ignore_it
     for name in names:
         batch = json.loads((root / name / "batch.json").read_text())
         assert batch["run"] == name and batch["runs"] == runs and "resumed" not in batch
-        assert "float32 rounding" in batch["note"] and "rerunning its batch" in batch["note"]
+        assert "float32 rounding" in batch["note"] and "rerunning its chunk" in batch["note"]
     capsys.readouterr()
     assert main(["evaluate", str(root / names[1]), "--json"]) == 0
     assert main(["train", "--on-device", "--resume", str(root), "--total-steps", "300",

@@ -2,8 +2,9 @@
 
 - ``scan``: the pure pieces (``make_runner``, ``train``, ``train_many``);
 - ``batch``: the runs of one compiled call (configs from seeds and values, names, memory);
-- ``driver``: the host side (``train_runs``, ``resume_batch``), and ``batch_loop``, its
-  loop over a batch's segments (progress, records, checkpoints, resume, divergence).
+- ``driver``: the host side (``train_runs``, ``resume_batch``): the batch cut into chunks
+  (``batch_chunks``); ``chunk_loop``, the loop over a batch's segments, chunk by chunk, and
+  ``batch_loop``, one chunk (progress, records, checkpoints, resume, divergence).
 """
 
 from ddpg_jax.ondevice.scan import (

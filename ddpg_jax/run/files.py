@@ -23,10 +23,11 @@ from ddpg_jax.plotting import plot_runs
 CONFIG_FILE = "config.json"
 BATCH_FILE = "batch.json"
 BATCH_NOTE = (
-    "the runs of an on-device batch advance together, in one vmapped call per segment; "
-    "batch-mates change the float32 rounding of its batched matmuls, so this run's config "
-    "and seed alone give other numbers: reproducing it means rerunning its batch (these "
-    "runs, in this order, from config.json with each one's seed and values)"
+    "the runs of one chunk of an on-device batch (the runs below) advance together, in one "
+    "vmapped call per segment, sharded over `devices` devices; chunk-mates change the float32 "
+    "rounding of its batched matmuls, so this run's config and seed alone give other numbers: "
+    "reproducing it means rerunning its chunk (these runs, in this order, from config.json "
+    "with each one's seed and values)"
 )
 
 
@@ -35,7 +36,8 @@ def write_config(run_dir: Path, config: Config) -> None:
     write_atomic(run_dir / CONFIG_FILE, json.dumps(config.to_dict(), indent=2) + "\n")
 
 
-def write_batch(run_dir: Path, name: str, runs: list[dict[str, Any]], step: int) -> None:
+def write_batch(run_dir: Path, name: str, runs: list[dict[str, Any]], step: int,
+                devices: int | None = None) -> None:
     """``run_dir/batch.json``: the batch run ``name`` trains in, what reproducing it takes.
 
     Evaluation and ``--resume`` read only ``config.json`` and the checkpoints; this file
@@ -45,11 +47,15 @@ def write_batch(run_dir: Path, name: str, runs: list[dict[str, Any]], step: int)
     Args:
       run_dir: the run's directory.
       name: the run's name in the batch.
-      runs: every run of the batch in order, ``{"name", "seed", **varying values}``.
+      runs: every run of the call it trains in (its chunk of the batch) in order,
+        ``{"name", "seed", **varying values}``.
       step: the env step the batch starts (0) or resumes from.
+      devices: the devices the runs axis is sharded over (recorded where given).
     """
     path = run_dir / BATCH_FILE
     record: dict[str, Any] = {"run": name, "note": BATCH_NOTE, "runs": runs}
+    if devices is not None:
+        record["devices"] = devices
     earlier = None
     if step:
         with contextlib.suppress(OSError, ValueError):  # missing or unreadable: write anew

@@ -12,7 +12,8 @@ one final Gymnasium episode) with ``ddpg_jax.ondevice.driver.train_runs``, as
 ``ddpg-jax train --on-device --seeds`` does. It reports the aggregate env steps/s of the
 batch's compiled segments (``timing.json``: compile apart) and the process's wall clock.
 Each round runs every (runs, devices) pair once, the order of the device counts
-alternating between rounds; the table gives medians over rounds and the ratio of the
+alternating between rounds (one compilation cache for all, so later rounds load what the
+first compiled); the machine's load average is recorded beside them; the table gives medians over rounds and the ratio of the
 medians (2 devices over 1). ``--max-runs`` is passed to ``train_runs`` (its chunking);
 the default sends each batch whole.
 """
@@ -38,10 +39,12 @@ _WORKER = """
 import json, sys, inspect
 from pathlib import Path
 import jax
+from ddpg_jax import compile_cache
 from ddpg_jax.config import Config
 from ddpg_jax.ondevice.batch import combinations
 from ddpg_jax.ondevice.driver import train_runs
 runs, steps, devices, max_runs, root = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+compile_cache.enable(sys.argv[6])
 assert len(jax.devices()) == devices, jax.devices()
 base = Config(total_steps=steps, learning_starts=100, eval_every=0, checkpoint_every=0,
               log_every=100, eval_episodes=1)
@@ -53,14 +56,15 @@ print(json.dumps(timing))
 """
 
 
-def measure(runs: int, devices: int, steps: int, max_runs: int) -> dict:
-    """One fresh process training ``runs`` runs with ``devices`` host devices."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu", "DDPG_JAX_CACHE_DIR": "off",
+def measure(runs: int, devices: int, steps: int, max_runs: int, cache: str) -> dict:
+    """One fresh process training ``runs`` runs with ``devices`` host devices, with the
+    compilation cache ``cache`` (the first round fills it)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu",
            "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, "-c", _WORKER, str(runs), str(steps), str(devices),
-                              str(max_runs), tmp], env=env, check=True, capture_output=True, text=True)
+                              str(max_runs), tmp, cache], env=env, check=True, capture_output=True, text=True)
         wall = time.perf_counter() - t0
     timing = json.loads(out.stdout.strip().splitlines()[-1])
     return {"segment_sps": timing["aggregate_steps_per_second"], "wall_s": wall,
@@ -75,11 +79,14 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "experiments/bench/results/host_devices.json")
     args = parser.parse_args()
     found: dict[str, list[dict]] = {f"{r}x{d}": [] for r in RUNS for d in DEVICES}
+    cache = tempfile.mkdtemp(prefix="host-devices-xla-")
+    load = [os.getloadavg()[0]]
     for k in range(args.rounds):
         order = DEVICES if k % 2 == 0 else DEVICES[::-1]
         for runs in RUNS:
             for devices in order:
-                m = measure(runs, devices, args.steps, args.max_runs)
+                m = measure(runs, devices, args.steps, args.max_runs, cache)
+                load.append(os.getloadavg()[0])
                 found[f"{runs}x{devices}"].append(m)
                 print(f"round {k}: {runs:>2} runs, {devices} host devices: {m['segment_sps']:6.0f} env "
                       f"steps/s, wall {m['wall_s']:5.1f} s", file=sys.stderr, flush=True)
@@ -102,6 +109,7 @@ def main() -> None:
         "command": "python experiments/bench/host_devices.py " + " ".join(sys.argv[1:]),
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()},
         "steps": args.steps, "rounds": args.rounds, "max_runs": args.max_runs,
+        "load_average_1min": load,
         "table": table, "measurements": found}, indent=2) + "\n")
     print(f"wrote {args.out}", file=sys.stderr)
 
