@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from ddpg_jax.cloning import bc_loss, cloning_inputs
 from ddpg_jax.config import Config
 from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.networks import Encoder, Ensemble, Networks, make_networks
@@ -178,6 +179,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
     lr_decay, lr_final = config.lr_decay_steps, config.lr_final_fraction
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
+    bc_weight, bc_steps = config.bc_weight, config.bc_steps
 
     def optimizer(learning_rate) -> optax.GradientTransformation:
         # Adam with bias corrections that stay accurate in float32 (see optim.py). The
@@ -247,13 +249,16 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         return loss, (q, td_error, critic_stats)
 
     def actor_loss_fn(actor_params, critic_params, obs: jax.Array, dropout_key, actor_stats,
-                      critic_stats):
+                      critic_stats, bc=None):
         # Both networks in batch statistics, as in the updates; the critic's are not kept.
         # Differentiated in actor_params only: the encoder does not learn from the actor.
         x = encode(critic_params, obs)
         action, actor_stats = nets.actor_batch(actor_params, x, actor_stats)
         q, _ = nets.critic_batch(critic_params, x, action, critic_stats, dropout_key)
-        return -jnp.mean(q), actor_stats
+        loss = -jnp.mean(q)
+        if bc is not None:
+            loss = loss + bc.weight * bc_loss(action, bc)
+        return loss, actor_stats
 
     def td_target(state: AgentState, batch: Batch, keys: UpdateKeys) -> jax.Array:
         """``y = r + discount · Q'(s', μ'(s'))``; TD3's switches smooth ``μ'(s')`` and take
@@ -282,11 +287,12 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         """Critic 1's parameters and running statistics: the critic the actor follows."""
         return critics.member((state.critic_params, stats(state, "critic")), 0)
 
-    def policy_step(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
+    def policy_step(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key, bc=None):
         """The actor's step through the updated critic 1, then the soft target updates."""
         critic_params, critic_stats = critic_1(state)
         (actor_loss, actor_stats), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(
-            state.actor_params, critic_params, obs, dropout_key, stats(state, "actor"), critic_stats)
+            state.actor_params, critic_params, obs, dropout_key, stats(state, "actor"), critic_stats,
+            bc)
         actor_updates, actor_opt = optimizer(hyper.actor_lr).update(
             actor_grads, state.actor_opt, state.actor_params)
         actor_params = optax.apply_updates(state.actor_params, actor_updates)
@@ -309,15 +315,17 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
                            critic_target=polyak(old.critic, old.critic_target, hyper))
         return state
 
-    def policy_hold(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key):
+    def policy_hold(state: AgentState, obs: jax.Array, hyper: Hyperparams, dropout_key, bc=None):
         """A delayed update's turn without the actor's step: the actor's loss only."""
         critic_params, critic_stats = critic_1(state)
         actor_loss, _ = actor_loss_fn(state.actor_params, critic_params, obs, dropout_key,
-                                      stats(state, "actor"), critic_stats)
+                                      stats(state, "actor"), critic_stats, bc)
         return state, actor_loss
 
+
+
     def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None,
-               hyper: Hyperparams | None = None):
+               hyper: Hyperparams | None = None, demo_mask: jax.Array | None = None):
         """One DDPG update (with TD3's changes where the config turns them on).
 
         Args:
@@ -327,6 +335,8 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
           batch: a ``Batch`` of B transitions.
           weights: ``[B]`` importance weights of the critic's squared errors (None: ones).
           hyper: the learning rates and τ as arrays (None: the config's values).
+          demo_mask: ``[B]`` bool, the batch's demonstration items (None: none); read only
+            with ``bc_weight`` > 0, for the behaviour-cloning term (``bc_loss``).
 
         Returns:
           ``(new_state, UpdateInfo)``; with twin critics ``critic_loss`` is the mean of
@@ -341,6 +351,8 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
             hyper = hyper._replace(actor_lr=hyper.actor_lr * factor, critic_lr=hyper.critic_lr * factor)
         if weights is None:
             weights = jnp.ones_like(batch.reward)
+        # None with bc_weight 0: the plain update's program.
+        bc = cloning_inputs(batch.action, demo_mask, state.step, bc_weight, bc_steps, dtype)
         target = td_target(state, batch, keys)
         # Every critic's step on the same target; each has its own optimizer state (and
         # gradient norm) and dropout key.
@@ -354,9 +366,9 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         if delay > 1:
             # TD3's `total_it % policy_freq == 0`, counting this update.
             state, actor_loss = jax.lax.cond((state.step + 1) % delay == 0, policy_step, policy_hold,
-                                             state, batch.obs, hyper, keys.actor)
+                                             state, batch.obs, hyper, keys.actor, bc)
         else:
-            state, actor_loss = policy_step(state, batch.obs, hyper, keys.actor)
+            state, actor_loss = policy_step(state, batch.obs, hyper, keys.actor, bc)
         info = UpdateInfo(critic_loss, actor_loss, jnp.mean(q), target, td_error)
         return state._replace(step=state.step + 1), info
 

@@ -140,6 +140,14 @@ class Config:
     policy_delay: int = 1
     """TD3's delayed policy updates: the actor and both targets update on every d-th critic update (1: every update)."""
 
+    # Demonstrations (DDPGfD, Vecerik et al. 2017): host loop only.
+    demos: str = ""
+    """A demo file (ddpg-jax evaluate RUN --save-transitions FILE) put in a part of the replay buffer that is never overwritten, before training ("": none)."""
+    bc_weight: float = 0.0
+    """Behaviour cloning: the actor's loss adds bc_weight times the mean over the batch's demo samples of ||mu(s) - a_demo||^2 (0: off; needs demos)."""
+    bc_steps: int = 0
+    """Decay bc_weight linearly to 0 over this many updates (0: constant)."""
+
     def __post_init__(self) -> None:
         _check_sizes(self)
         _check_types(self)
@@ -184,6 +192,7 @@ class Config:
             _fail(self, "env_id", "a registered Gymnasium id without a 'module:' prefix")
         _check_replay(self)
         _check_switches(self)
+        _check_demos(self)
 
     @property
     def gym_id(self) -> str:
@@ -294,6 +303,9 @@ def _check_types(cfg: Config) -> None:
             if abs(as_float) > FLOAT32_MAX:
                 _fail(cfg, f.name, f"a finite float32 number (|x| <= {FLOAT32_MAX:.4g})")
             object.__setattr__(cfg, f.name, as_float)
+        elif f.name == "demos":
+            if not isinstance(value, str):
+                _fail(cfg, f.name, "a file name, or \"\" for none")
         elif isinstance(default, str):
             if not isinstance(value, str) or not value:
                 _fail(cfg, f.name, "a non-empty string")
@@ -319,6 +331,14 @@ def _check_switches(cfg: Config) -> None:
         _fail(cfg, "critic_dropout", "a number in [0, 1)")
     _non_negative(cfg, "weight_decay", "grad_clip_norm", "target_policy_noise")
     _positive(cfg, "target_noise_clip", "policy_delay")
+
+
+def _check_demos(cfg: Config) -> None:
+    _non_negative(cfg, "bc_weight", "bc_steps")
+    if cfg.bc_weight and not cfg.demos:
+        _fail(cfg, "bc_weight", "0 without demos (give --demos FILE to clone its actions)")
+    if cfg.demos and cfg.pixels:
+        _fail(cfg, "demos", "\"\" with pixels (demo files hold flat observations)")
 
 
 def _positive(cfg: Config, *names: str) -> None:

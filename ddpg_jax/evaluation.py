@@ -26,7 +26,7 @@ Policy = Callable[[np.ndarray], np.ndarray]  # obs [N, obs_dim] -> action [N, ac
 
 
 def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
-             progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[int], None] | None = None, record: bool = False) -> dict[str, Any]:
     """Runs ``episodes`` deterministic episodes and returns the metrics.
 
     Args:
@@ -36,11 +36,14 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
       eval_seed: episode ``i`` starts from ``reset(seed=eval_seed + i)``.
       progress: called after each time step with the environment steps run so far
         (over all episodes).
+      record: also return the episodes' transitions (``transitions``).
 
     Returns:
       On every environment ``mean_return``, ``std_return``, ``returns`` (per episode) and
       ``mean_length`` (steps per episode); then the mean over episodes of each of
-      ``envs.extra_metrics(env_id)`` (none for most environments).
+      ``envs.extra_metrics(env_id)`` (none for most environments). With ``record``,
+      ``transitions``: per episode a dict of ``demos.FIELDS`` arrays ``[T, ...]``, the
+      action in the actor's [-1, 1] (as the replay buffer stores it).
     """
     envs, specs = zip(*(make_env(env_id) for _ in range(episodes)))
     spec = specs[0]
@@ -51,6 +54,7 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
     steps = np.zeros(episodes, np.int64)
     seen: list[list[np.ndarray]] = [[] for _ in range(episodes)]  # per episode: obs
     applied: list[list[np.ndarray]] = [[] for _ in range(episodes)]  # per episode: actions
+    steps_of: list[list[tuple]] = [[] for _ in range(episodes)]  # per episode, with record
     while active.any():
         actions = np.asarray(policy(obs.astype(np.float32)))
         for i in np.flatnonzero(active):
@@ -59,6 +63,9 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
                 seen[i].append(obs[i].copy())
                 applied[i].append(env_action)
             next_obs, reward, terminated, truncated, _ = envs[i].step(env_action)
+            if record:
+                steps_of[i].append((obs[i].copy(), np.asarray(actions[i]), reward, next_obs,
+                                    terminated, truncated))
             returns[i] += float(reward)
             steps[i] += 1
             obs[i] = next_obs
@@ -77,7 +84,16 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
     per_episode = [episode_metrics(extras, seen[i], applied[i]) for i in range(episodes)]
     for name in extras:
         result[name] = float(np.mean([m[name] for m in per_episode]))
+    if record:
+        result["transitions"] = [_columns(episode) for episode in steps_of]
     return result
+
+
+def _columns(steps: list[tuple]) -> dict[str, np.ndarray]:
+    """One episode's ``(obs, action, reward, next_obs, terminated, truncated)`` tuples as
+    float32 arrays, the names of ``demos.FIELDS``."""
+    names = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
+    return {name: np.asarray([step[k] for step in steps], np.float32) for k, name in enumerate(names)}
 
 
 def convergence_step(

@@ -34,6 +34,8 @@ import numpy as np
 
 from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
+from ddpg_jax.demos import FIELDS as DEMO_FIELDS
+from ddpg_jax.demos import read_demos
 from ddpg_jax.console import Progress, StopSignals
 from ddpg_jax.envs import (
     EnvSpec,
@@ -57,6 +59,7 @@ from ddpg_jax.runlog import RunLog
 from ddpg_jax.tracking import check_track, make_tracker
 from ddpg_jax.train_step import (
     LOSS_FIELDS,
+    EnvTransition,
     TrainStep,
     host_transition,
     jit_train_step,
@@ -110,8 +113,10 @@ def train(
     env, spec = make_env(config.gym_id)  # fails early on a bad id or action space
     try:
         check_resources(config, spec)
+        demos = read_run_demos(config, spec)  # before anything is written
         run_dir = Path(run_dir or default_run_dir(config))
-        ts = train_step_for(config, spec.obs_dim, spec.act_dim)
+        ts = train_step_for(config, spec.obs_dim, spec.act_dim,
+                            demo_size=0 if demos is None else len(demos.reward))
         with lock_run_dir(run_dir, create=not resume):  # held until the last file is written
             if resume:
                 start = _resume_point(run_dir, config, ts, spec, env)
@@ -121,10 +126,22 @@ def train(
             if progress is None:
                 progress = sys.stderr.isatty() and not quiet
             run = _Run(config, env, spec, ts, run_dir, start, Progress(
-                config.total_steps, progress, start.counters.step if start else 0), quiet, track)
+                config.total_steps, progress, start.counters.step if start else 0), quiet, track,
+                demos)
             return run.train()
     finally:
         env.close()
+
+
+def read_run_demos(config: Config, spec: EnvSpec) -> EnvTransition | None:
+    """``config.demos``'s transitions, checked against the environment (``demos.read_demos``),
+    as the train step's ``EnvTransition`` (None without demos). A resumed run reads the
+    file again: its length fixes the buffer's demo part (the items are in the checkpoint)."""
+    if not config.demos:
+        return None
+    data = read_demos(config.demos, config.env_id, spec.obs_dim, spec.act_dim,
+                      config.buffer_size - config.n_step)
+    return EnvTransition(*(data[name] for name in DEMO_FIELDS))
 
 
 def _resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSpec, env) -> ResumePoint:
@@ -151,12 +168,15 @@ class _Run:
     device state, the next action and its observation, the counters, and the files."""
 
     def __init__(self, config: Config, env, spec: EnvSpec, ts: TrainStep, run_dir: Path,
-                 start: ResumePoint | None, bar: Progress, quiet: bool, track: str | None = None):
+                 start: ResumePoint | None, bar: Progress, quiet: bool, track: str | None = None,
+                 demos: EnvTransition | None = None):
         self.config, self.env, self.spec, self.ts, self.track = config, env, spec, ts, track
         self.run_dir, self.ckpt_dir, self.bar, self.quiet = run_dir, run_dir / CHECKPOINT_DIR, bar, quiet
         if start is None:
             # One compile instead of hundreds of eager ops (and one cache entry).
             self.state = jax.jit(ts.init)(jax.random.PRNGKey(config.seed))
+            if demos is not None:  # the buffer's demo part, before the first step
+                self.state = jax.jit(ts.load_demos, donate_argnums=0)(self.state, demos)
             self.action, self.obs = None, None
             self.c, self.last_saved = Counters(), None
         else:

@@ -40,6 +40,15 @@ def check_n_step(n_step: Any, capacity: int, capacity_name: str | None = None) -
                          "allowed: n_step <= capacity")
 
 
+def check_demo_size(demo_size: Any, capacity: int, n_step: int = 1) -> None:
+    """Raises ``ValueError`` unless ``0 <= demo_size <= capacity - n_step``: the
+    demonstrations leave the agent at least one n-step window of slots."""
+    if not _is_int(demo_size) or not 0 <= demo_size <= capacity - n_step:
+        raise ValueError(f"demo_size={demo_size!r} is invalid; allowed: an integer in "
+                         f"[0, {max(capacity - n_step, 0)}] (buffer capacity {capacity} minus n_step "
+                         f"{n_step}: the agent's own slots)")
+
+
 FLOAT32_TINY = 1.1754943508222875e-38  # float32's smallest normal number
 FLOAT32_MAX = 3.4028234663852886e38
 

@@ -12,7 +12,8 @@ from ddpg_jax.config import MAX_EVAL_EPISODES, UINT32_MAX
 
 def evaluate_run(run_dir: str | Path, *, checkpoint: str | Path | None = None,
                  episodes: int | None = None, eval_seed: int | None = None,
-                 video: str | Path | None = None, progress: bool | None = None) -> dict[str, Any]:
+                 video: str | Path | None = None, progress: bool | None = None,
+                 save_transitions: str | Path | None = None) -> dict[str, Any]:
     """Evaluates the policy of one of the run's checkpoints.
 
     Args:
@@ -22,10 +23,13 @@ def evaluate_run(run_dir: str | Path, *, checkpoint: str | Path | None = None,
       eval_seed: episode i starts from ``reset(seed=eval_seed + i)`` (default: the run's).
       video: also render one episode to this ``.gif`` or ``.mp4`` (checked before the work).
       progress: a progress bar on stderr (None: when stderr is a terminal).
+      save_transitions: also write the episodes' transitions to this ``.npz``
+        (``demos.save_demos``; ``train --demos`` reads it), checked before the work.
 
     Returns:
       ``{"env_id", "checkpoint", "step", "episodes", "eval_seed"}``, the metrics of
-      ``evaluation.evaluate`` (``mean_return``, ``returns``, ...) and ``video`` if asked for.
+      ``evaluation.evaluate`` (``mean_return``, ``returns``, ...), and ``video`` and
+      ``transitions`` (the file written) if asked for.
 
     Raises:
       ValueError: an argument out of range, an unwritable or unknown video path, a run
@@ -36,6 +40,8 @@ def evaluate_run(run_dir: str | Path, *, checkpoint: str | Path | None = None,
     _check_range("eval_seed", eval_seed, 0, UINT32_MAX)
     if video is not None:
         _check_video(Path(video))
+    if save_transitions is not None:
+        _check_transitions(Path(save_transitions))
 
     import jax
 
@@ -64,11 +70,17 @@ def evaluate_run(run_dir: str | Path, *, checkpoint: str | Path | None = None,
     show = sys.stderr.isatty() if progress is None else progress
     bar = Progress(episodes * limit if limit else None, show, label="evaluate", fields=())
     try:
-        metrics = evaluation.evaluate(policy, config.gym_id, episodes, seed, progress=bar.update)
+        metrics = evaluation.evaluate(policy, config.gym_id, episodes, seed, progress=bar.update,
+                                      record=save_transitions is not None)
     finally:
         bar.stop()
+    transitions = metrics.pop("transitions", None)
     result = {"env_id": config.env_id, "checkpoint": str(checkpoint), "step": step,
               "episodes": episodes, "eval_seed": seed, **metrics}
+    if transitions is not None:
+        from ddpg_jax.demos import save_demos
+
+        result["transitions"] = str(save_demos(save_transitions, config.env_id, transitions))
     if video is not None:
         result["video"] = str(evaluation.render_video(policy, config.gym_id, video, seed=seed))
     return result
@@ -77,6 +89,15 @@ def evaluate_run(run_dir: str | Path, *, checkpoint: str | Path | None = None,
 def _check_range(name: str, value: int | None, low: int, high: int) -> None:
     if value is not None and not low <= value <= high:
         raise ValueError(f"{name}={value!r} is invalid; allowed: an integer in [{low}, {high}]")
+
+
+def _check_transitions(path: Path) -> None:
+    """The transitions file's suffix and that it can be written, before the evaluation."""
+    from ddpg_jax.atomic import check_writable
+
+    if path.suffix.lower() != ".npz":
+        raise ValueError(f"save_transitions={str(path)!r} has suffix {path.suffix!r}; allowed: '.npz'")
+    check_writable(path)
 
 
 def _check_video(path: Path) -> None:

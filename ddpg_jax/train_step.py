@@ -109,6 +109,9 @@ def act_keys(key: jax.Array) -> ActKeys:
 class TrainStep(NamedTuple):
     """``init(key, hyper=None) -> TrainState``; ``first_action(state, obs) -> (state, action, StepInfo)``;
     ``step(state, transition, policy_obs) -> (state, action, StepInfo)``; and the parts.
+    With a buffer of ``demo_size > 0``, ``load_demos(state, demos) -> state`` puts the
+    demonstrations (an ``EnvTransition`` of leaves ``[demo_size, ...]``) into a new state's
+    buffer, before the first step.
 
     None of the functions is jitted: the caller jits (donating ``state``)."""
 
@@ -118,6 +121,7 @@ class TrainStep(NamedTuple):
     agent: Agent
     buffer: Buffer
     noise: Noise
+    load_demos: Callable[[TrainState, EnvTransition], TrainState] | None = None
 
 
 def update_key(learn_key: jax.Array) -> jax.Array:
@@ -138,8 +142,10 @@ def learn(agent: Agent, buffer: Buffer, batch_size: int, per_eps: float, key: ja
     """
     # agent_state.step, the updates done so far, drives the prioritized buffer's β.
     sample = buffer.sample(key, buffer_state, batch_size, agent_state.step, hyper)
+    # The demonstrations are the buffer's first slots (the behaviour-cloning term's mask).
+    demos = {"demo_mask": sample.indices < buffer.demo_size} if buffer.demo_size else {}
     agent_state, info = agent.update(update_key(key), agent_state, sample.experience,
-                                     sample.weights, hyper)
+                                     sample.weights, hyper, **demos)
     return agent_state, info, sample, jnp.abs(info.td_error) + per_eps
 
 
@@ -273,10 +279,16 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
                                state.hyper)
         return new_state, action, info
 
-    return TrainStep(init, first_action, step, agent, buffer, noise)
+    def load_demos(state: TrainState, demos: EnvTransition) -> TrainState:
+        items = jax.vmap(lambda t: stored(t, dtype, bootstrap_on_truncation))(demos)
+        return state._replace(buffer=buffer.load_demos(state.buffer, items, state.hyper))
+
+    return TrainStep(init, first_action, step, agent, buffer, noise,
+                     load_demos if buffer.demo_size else None)
 
 
-def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> TrainStep:
+def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32,
+                   demo_size: int = 0) -> TrainStep:
     """The train step the config describes: ``make_agent``, ``make_buffer`` and
     ``make_noise`` of ``config``, for one environment's sizes.
 
@@ -285,9 +297,11 @@ def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32
       obs_dim: size of a flat observation.
       act_dim: size of a flat action.
       dtype: float dtype of parameters, buffer and noise (float64 needs ``jax_enable_x64``).
+      demo_size: the buffer's slots kept for demonstrations (``TrainStep.load_demos``).
     """
     agent = make_agent(config, obs_dim, act_dim, dtype)
-    return make_train_step(agent, make_buffer(config, dtype), make_noise(config, act_dim), config)
+    return make_train_step(agent, make_buffer(config, dtype, demo_size), make_noise(config, act_dim),
+                           config)
 
 
 def jit_train_step(ts: TrainStep) -> Callable[..., tuple[TrainState, jax.Array, StepInfo]]:

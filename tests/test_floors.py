@@ -30,9 +30,10 @@ FLOORS: dict[str, float] = {
     "runlog": 1, "errors": 1,
     "hyperparams": 1, "atomic": 1, "tracking": 1, "compile_cache": 1, "seed_ranges": 1,
     "schedules": 1,  # placed
+    "cloning": 1.5,  # placed: over schedules
     # 2
     "agent": 2, "checkpoint": 2, "plotting": 2, "console": 2,
-    "resources": 2, "info": 2,  # placed
+    "resources": 2, "info": 2, "demos": 2,  # placed
     # 3
     "train_step": 3, "evaluation": 3, "torch_ref": 3,
     # 4: the run lifecycle, over the train step it checkpoints and the evaluation it records

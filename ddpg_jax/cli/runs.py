@@ -18,6 +18,7 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
     parser.add_argument("--eval-seed", type=int, default=None, help="episode i starts from reset(seed=S+i) (default: the run's eval_seed)")
     parser.add_argument("--video", type=Path, default=None, help="also render one episode to this .gif or .mp4")
+    parser.add_argument("--save-transitions", type=Path, default=None, metavar="FILE", help="also write the episodes' transitions (obs, action in [-1, 1], reward, next_obs, terminated, truncated) to this .npz: demonstrations for ddpg-jax train --demos FILE")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
     parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
@@ -26,7 +27,8 @@ def _evaluate(argv: list[str]) -> int:
 
     compile_cache.enable(args.compile_cache)
     result = evaluate_run(args.run_dir, checkpoint=args.checkpoint, episodes=args.episodes,
-                          eval_seed=args.eval_seed, video=args.video)
+                          eval_seed=args.eval_seed, video=args.video,
+                          save_transitions=args.save_transitions)
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
         return 0
@@ -37,6 +39,8 @@ def _evaluate(argv: list[str]) -> int:
             print(f"  {key:<24} {value:10.3f}")
     if args.video:
         print(f"  {'video':<24} {result['video']}")
+    if args.save_transitions:
+        print(f"  {'transitions':<24} {result['transitions']}")
     return 0
 
 

@@ -148,6 +148,8 @@ def _train_on_device(args: argparse.Namespace, changes: dict[str, Any]) -> int:
         if on:
             raise ValueError(f"{option} is the host loop's; allowed: {option} without --on-device")
     configs, names, root = _device_runs(args, changes)
+    if configs[0].demos:  # the device loop does not load demonstrations
+        raise ValueError(f"demos={configs[0].demos!r} is the host loop's; allowed: --demos without --on-device")
     compile_cache.enable(args.compile_cache)
     from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
     from ddpg_jax.ondevice.driver import train_runs

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-from ddpg_jax.replay_settings import check_n_step, check_per  # noqa: F401 (the buffers' imports)
+from ddpg_jax.replay_settings import check_demo_size, check_n_step, check_per  # noqa: F401 (the buffers' imports)
 
 if TYPE_CHECKING:  # annotations only: jax is slow to import
     import jax
@@ -68,6 +68,11 @@ class Buffer(NamedTuple):
       buffers only (None otherwise): ``priorities [B] >= 0`` for the slots
       ``indices [B]`` of the last sample; indices outside ``[0, capacity)`` are skipped.
 
+    - ``load_demos(state, items, hyper=None) -> state``, buffers with ``demo_size > 0``
+      only: writes ``items`` (a ``Transition`` of leaves ``[demo_size, ...]``) into the
+      first slots of a new state, before any ``add``; ``add`` never overwrites them, and
+      ``sample`` draws them with the rest. Slots ``< demo_size`` of a sample are demos.
+
     ``hyper`` is the run's ``Hyperparams`` (γ's powers, PER's α and β0 as arrays); None
     uses the values the buffer was built with.
     """
@@ -80,6 +85,8 @@ class Buffer(NamedTuple):
     capacity: int
     n_step: int
     set_priorities: Callable[[Any, jax.Array, jax.Array], Any] | None = None
+    demo_size: int = 0
+    load_demos: Callable[..., Any] | None = None
 
     @property
     def prioritized(self) -> bool:

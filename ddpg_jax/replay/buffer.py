@@ -14,17 +14,18 @@ if TYPE_CHECKING:  # config is on the same floor; only its fields are read here
     from ddpg_jax.config import Config
 
 
-def make_buffer(config: Config, dtype=jnp.float32) -> Buffer:
+def make_buffer(config: Config, dtype=jnp.float32, demo_size: int = 0) -> Buffer:
     """A uniform or prioritized buffer (``config.buffer``) of ``config.buffer_size``
     one-step transitions that samples ``config.n_step``-step transitions with
     ``config.gamma``; PER settings from ``config.per_*``. ``dtype`` is the float dtype of
-    the run (the prioritized buffer keeps its priorities in it).
+    the run (the prioritized buffer keeps its priorities in it). ``demo_size`` slots at the
+front are kept for demonstrations (``Buffer.load_demos``; 0: none).
 
     Raises:
       ValueError: on an unknown ``config.buffer`` or invalid replay settings.
     """
     if config.buffer == "uniform":
-        return make_uniform_buffer(config.buffer_size, config.n_step, config.gamma)
+        return make_uniform_buffer(config.buffer_size, config.n_step, config.gamma, demo_size)
     if config.buffer == "prioritized":
         return make_prioritized_buffer(
             config.buffer_size,
@@ -34,5 +35,6 @@ def make_buffer(config: Config, dtype=jnp.float32) -> Buffer:
             beta0=config.per_beta0,
             beta_steps=config.per_beta_steps,
             dtype=dtype,
+            demo_size=demo_size,
         )
     raise ValueError(f"buffer={config.buffer!r} is invalid; allowed: 'uniform' or 'prioritized'")

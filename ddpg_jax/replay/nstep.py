@@ -21,6 +21,13 @@ one gives them priority 0 until they become ready, then the maximum priority), s
 every sampled target is the full n-step target or one cut by the episode's end.
 ``assemble`` still cuts windows at the head, so no slot that was never written, or
 that holds the oldest data the ring is about to overwrite, can enter a window.
+
+Demonstrations: with ``demo_size = D > 0`` slots ``0 .. D-1`` hold demonstration items
+(``ring.load``) and the agent's items cycle over ``D .. capacity - 1`` (``agent_slot``).
+A window that starts in the demos stays in them (it is cut at slot ``D - 1``, as at an
+episode end but bootstrapping there, with ``γ^m``); one that starts in the agent's part
+stays in that part. Demo items are always ready. ``D = 0`` is the plain ring, the same
+program as without demos.
 """
 
 from __future__ import annotations
@@ -35,7 +42,16 @@ from ddpg_jax.replay.ring import RingState
 from ddpg_jax.replay_settings import discount_powers  # noqa: F401 (nstep.discount_powers)
 
 
-def num_incomplete(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int):
+def agent_slot(x: jax.Array, capacity: int, demo_size: int = 0) -> jax.Array:
+    """``x`` (a slot position, any int) wrapped onto the agent's part of the ring,
+    ``[demo_size, capacity)``; ``x % capacity`` without demos."""
+    if demo_size == 0:
+        return x % capacity
+    return demo_size + (x - demo_size) % (capacity - demo_size)
+
+
+def num_incomplete(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int,
+                   demo_size: int = 0):
     """How many of the newest items are not ready: ``[]`` int32, in ``[0, n - 1]``.
 
     Item ``h - k`` (``h`` the write position, ``k = 1 .. n-1``) has ``k`` steps written
@@ -45,30 +61,36 @@ def num_incomplete(data: Transition, insert_pos: jax.Array, size: jax.Array, n_s
         return jnp.zeros((), jnp.int32)
     capacity = data.reward.shape[0]
     back = jnp.arange(1, n_step)
-    ends = data.episode_end[(insert_pos - back) % capacity] > 0
+    ends = data.episode_end[agent_slot(insert_pos - back, capacity, demo_size)] > 0
     open_since = jnp.cumprod(~ends) > 0  # no episode end among items h-k .. h-1
-    return jnp.sum(open_since & (back <= size)).astype(jnp.int32)
+    return jnp.sum(open_since & (back <= size - demo_size)).astype(jnp.int32)
 
 
-def num_ready(state: RingState, n_step: int) -> jax.Array:
+def num_ready(state: RingState, n_step: int, demo_size: int = 0) -> jax.Array:
     """Items that may be sampled: ``size`` minus the not-ready newest ones, ``[]``."""
-    return state.size - num_incomplete(state.data, state.insert_pos, state.size, n_step)
+    return state.size - num_incomplete(state.data, state.insert_pos, state.size, n_step, demo_size)
 
 
-def ready_slots(state: RingState, ranks: jax.Array, n_step: int) -> jax.Array:
+def ready_slots(state: RingState, ranks: jax.Array, n_step: int, demo_size: int = 0) -> jax.Array:
     """Maps ``ranks: [B]`` in ``[0, num_ready)`` to slots, oldest item first.
 
-    The ready items are the oldest ``num_ready`` in ring order. For ``n = 1`` every item
-    is ready and the rank is the slot itself (the one-step buffer's draw, unchanged).
+    The ready items are the oldest ``num_ready`` in ring order (the demos first). For
+    ``n = 1`` every item is ready and the rank is the slot itself (the one-step buffer's
+    draw, unchanged; the filled slots are ``0 .. size - 1``, demos or not).
     """
     if n_step == 1:
         return ranks
     capacity = state.data.reward.shape[0]
-    oldest = (state.insert_pos - state.size) % capacity
-    return (oldest + ranks) % capacity
+    if demo_size == 0:
+        oldest = (state.insert_pos - state.size) % capacity
+        return (oldest + ranks) % capacity
+    oldest = agent_slot(state.insert_pos - (state.size - demo_size), capacity, demo_size)
+    return jnp.where(ranks < demo_size, ranks,
+                     agent_slot(oldest + ranks - demo_size, capacity, demo_size))
 
 
-def newly_ready(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int):
+def newly_ready(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step: int,
+                demo_size: int = 0):
     """After an add at ``insert_pos``: which of the ``n`` newest slots just became ready.
 
     Args:
@@ -85,14 +107,14 @@ def newly_ready(data: Transition, insert_pos: jax.Array, size: jax.Array, n_step
     """
     capacity = data.reward.shape[0]
     back = jnp.arange(n_step)
-    slots = (insert_pos - back) % capacity
+    slots = agent_slot(insert_pos - back, capacity, demo_size)
     if n_step == 1:
         return slots, jnp.ones((1,), bool)
     ends = (data.episode_end[slots] > 0).astype(jnp.int32)
     ends_through = jnp.cumsum(ends)  # episode ends among items h-k .. h
     ready_now = (back == n_step - 1) | (ends_through > 0)
     ready_before = (back >= 1) & (ends_through - ends[0] > 0)
-    exists = back < size
+    exists = back < size - demo_size  # the agent's items only
     return slots, exists & ready_now & ~ready_before
 
 
@@ -103,6 +125,7 @@ def assemble(
     size: jax.Array,
     n_step: int,
     powers: Any,
+    demo_size: int = 0,
 ) -> Batch:
     """The n-step transitions that start at ``slots``.
 
@@ -115,6 +138,7 @@ def assemble(
       n_step: n >= 1 (static).
       powers: ``[n + 1]``, ``γ^0 .. γ^n`` (``discount_powers``; an array leaf of
         ``Hyperparams`` in the train step).
+      demo_size: D, the demonstration slots at the front (static; 0: none).
 
     Returns:
       A ``Batch`` with leaves ``[B, ...]``. For ``n = 1`` it is the stored transition
@@ -133,15 +157,21 @@ def assemble(
         )
     capacity = data.reward.shape[0]
     offsets = jnp.arange(n_step)
-    window = (slots[:, None] + offsets) % capacity  # [B, n]
+    if demo_size == 0:
+        window = (slots[:, None] + offsets) % capacity  # [B, n]
+        # Written items from the slot up to the newest, inclusive (a full ring: all of it).
+        limit = jnp.minimum((insert_pos - slots - 1) % capacity + 1, size)
+    else:
+        window, limit = _partitioned_window(slots, offsets, insert_pos, size, capacity, demo_size)
     ends = (data.episode_end[window] > 0).astype(jnp.int32)
     ended_before = jnp.cumsum(ends, axis=1) - ends > 0  # an episode end earlier in the window
-    # Written items from the slot up to the newest, inclusive (a full ring: all of it).
-    available = (insert_pos - slots - 1) % capacity + 1
-    inside = ~ended_before & (offsets < jnp.minimum(available, size)[:, None])
+    inside = ~ended_before & (offsets < limit[:, None])
     steps = jnp.sum(inside, axis=1).astype(jnp.int32)
     rewards = jnp.where(inside, powers[:n_step] * data.reward[window], 0.0)
-    last = (slots + steps - 1) % capacity
+    if demo_size == 0:
+        last = (slots + steps - 1) % capacity
+    else:
+        last = jnp.take_along_axis(window, (steps - 1)[:, None], axis=1)[:, 0]
     return Batch(
         obs=obs,
         action=action,
@@ -149,3 +179,17 @@ def assemble(
         next_obs=data.next_obs[last],
         discount=powers[steps] * (1.0 - data.terminated[last]),
     )
+
+
+def _partitioned_window(slots, offsets, insert_pos, size, capacity: int, demo_size: int):
+    """The window slots ``[B, n]`` and how many of them may be used ``[B]``, with demos:
+    a demo window runs up to slot ``D - 1``, an agent window around the agent's part up
+    to its newest item."""
+    is_demo = slots < demo_size
+    ahead = slots[:, None] + offsets
+    window = jnp.where(is_demo[:, None], jnp.minimum(ahead, demo_size - 1),
+                       agent_slot(ahead, capacity, demo_size))
+    agent_items = size - demo_size
+    written = (insert_pos - slots - 1) % (capacity - demo_size) + 1
+    limit = jnp.where(is_demo, demo_size - slots, jnp.minimum(written, agent_items))
+    return window, limit

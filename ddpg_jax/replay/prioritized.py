@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from ddpg_jax.replay import nstep
-from ddpg_jax.replay.base import Buffer, BufferSample, check_n_step, check_per
+from ddpg_jax.replay.base import Buffer, BufferSample, check_demo_size, check_n_step, check_per
 from ddpg_jax.replay.ring import RingState, make_ring_buffer
 from ddpg_jax.replay.sum_tree import make_sum_tree
 
@@ -72,6 +72,7 @@ def make_prioritized_buffer(
     beta_steps: int = 20_000,
     fanout: int = 16,
     dtype=jnp.float32,
+    demo_size: int = 0,
 ) -> Buffer:
     """Proportional prioritized replay with n-step returns.
 
@@ -85,11 +86,14 @@ def make_prioritized_buffer(
       fanout: children per sum-tree node.
       dtype: float dtype of the priorities, the sum tree, β and the draws (float32;
         float64 under ``jax_enable_x64`` for the parity checks).
+      demo_size: slots kept for demonstrations (``load_demos``, before any ``add``); they
+        enter at the maximum priority and are drawn by priority with the rest.
 
     Raises:
       ValueError: naming the first invalid argument.
     """
-    ring = make_ring_buffer(capacity)
+    check_demo_size(demo_size, capacity, n_step)
+    ring = make_ring_buffer(capacity, demo_size)
     check_n_step(n_step, capacity)
     check_per(alpha, beta0, beta_steps)  # the α bound needs per_eps: Config checks it
     tree_fns = make_sum_tree(capacity, fanout, dtype)
@@ -117,7 +121,7 @@ def make_prioritized_buffer(
         priority once ready. The slot's old priority is dropped with the old item."""
         pos = state.ring.insert_pos
         ring_state = ring.add(state.ring, item)
-        slots, became = nstep.newly_ready(ring_state.data, pos, ring_state.size, n_step)
+        slots, became = nstep.newly_ready(ring_state.data, pos, ring_state.size, n_step, demo_size)
         current = tree_fns.get(state.tree, slots)
         fresh = leaf_values(state.max_priority, setting(hyper, "per_alpha"))
         is_new = jnp.arange(n_step) == 0
@@ -138,7 +142,7 @@ def make_prioritized_buffer(
         weights = jnp.where(weights >= largest, 1.0, weights / largest)
         r = state.ring
         experience = nstep.assemble(r.data, slots, r.insert_pos, r.size, n_step,
-                                    setting(hyper, "gamma_powers"))
+                                    setting(hyper, "gamma_powers"), demo_size)
         return BufferSample(experience, slots, weights.astype(experience.reward.dtype))
 
     def set_priorities(state: PrioritizedState, indices: jax.Array, priorities: jax.Array, hyper=None):
@@ -156,8 +160,15 @@ def make_prioritized_buffer(
             max_priority=jnp.maximum(state.max_priority, jnp.max(jnp.where(valid, p, 0.0))),
         )
 
+    def load_demos(state: PrioritizedState, items, hyper=None) -> PrioritizedState:
+        """Writes the demonstrations into a new state, each at the maximum priority."""
+        slots = jnp.arange(demo_size, dtype=jnp.int32)
+        fresh = jnp.full((demo_size,), leaf_values(state.max_priority, setting(hyper, "per_alpha")))
+        return state._replace(ring=ring.load(state.ring, items),
+                              tree=tree_fns.update(state.tree, slots, fresh))
+
     def num_ready(state: PrioritizedState) -> jax.Array:
-        return nstep.num_ready(state.ring, n_step)
+        return nstep.num_ready(state.ring, n_step, demo_size)
 
     def can_sample(state: PrioritizedState, min_size: int) -> jax.Array:
         return (num_ready(state) >= min_size) & (tree_fns.total(state.tree) > 0)
@@ -171,4 +182,6 @@ def make_prioritized_buffer(
         capacity=capacity,
         n_step=n_step,
         set_priorities=set_priorities,
+        demo_size=demo_size,
+        load_demos=load_demos if demo_size else None,
     )

@@ -1,0 +1,106 @@
+"""Steps to -200 on Pendulum-v1 with 0, 1 and 5 demonstration episodes in the replay
+buffer's demo part (``train --demos``), 10 seeds each, host loop; then IQM and 95%
+bootstrap CIs (``ddpg_jax.stats``) into summary.json and table.md.
+
+The runs are interleaved by seed (seed 0 of every row, then seed 1, ...), so that a
+partial run still compares the rows on the same seeds; a run whose ``eval.json`` exists
+is kept. ``--analyze`` only reads the runs.
+
+    python experiments/demos/run.py                 # train what is missing, then analyze
+    python experiments/demos/run.py --analyze       # the table from the runs on disk
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROWS = {"no_demos": None, "demos_1_episode": HERE / "demos_1ep.npz",
+        "demos_5_episodes": HERE / "demos_5ep.npz"}
+SETTINGS = dict(total_steps=4000, eval_every=250, checkpoint_every=0, log_every=1000)
+NEVER = SETTINGS["total_steps"] + SETTINGS["eval_every"]  # a run that never gets to -200
+
+
+def run_dir(row: str, seed: int) -> Path:
+    return HERE / "runs" / row / f"seed{seed}"
+
+
+def train_missing(seeds: list[int], rows: dict[str, Path | None], extra: dict) -> None:
+    from ddpg_jax import compile_cache
+    from ddpg_jax.config import Config
+    from ddpg_jax.loop import train
+
+    compile_cache.enable(None)
+    for seed in seeds:
+        for row, demos in rows.items():
+            out = run_dir(row, seed)
+            if (out / "eval.json").exists():
+                continue
+            config = Config(seed=seed, demos=str(demos) if demos else "", **SETTINGS,
+                            **(extra.get(row, {}) if demos else {}))
+            result = train(config, out, overwrite=True, quiet=True, progress=False)
+            print(f"{row} seed {seed}: final {result['mean_return']:.1f}", flush=True)
+
+
+def analyze(seeds: list[int], rows: list[str]) -> dict:
+    from ddpg_jax.runlog import read_metrics
+    from ddpg_jax.stats import bootstrap_ci, first_step_at_or_above, iqm
+
+    summary = {"settings": SETTINGS, "never": NEVER, "rows": {}}
+    for row in rows:
+        done = [s for s in seeds if (run_dir(row, s) / "eval.json").exists()]
+        to200 = {}
+        for s in done:
+            evals = [r for r in read_metrics(run_dir(row, s)) if r["kind"] == "eval"]
+            step = first_step_at_or_above([e["step"] for e in evals],
+                                          [e["mean_return"] for e in evals], -200.0)
+            to200[s] = NEVER if step is None else step
+        values = list(to200.values())
+        summary["rows"][row] = {
+            "seeds": done, "steps_to_-200": to200,
+            "iqm": iqm(values) if values else None,
+            "ci95": list(bootstrap_ci(values, iqm)) if values else None,
+            "never": sum(v == NEVER for v in values),
+            "at_step_0": sum(v == 0 for v in values)}
+    return summary
+
+
+def table(summary: dict) -> str:
+    lines = ["| demonstrations | runs | steps to -200, IQM [95% CI] | never reached | reached at step 0 |",
+             "|---|---:|---:|---:|---:|"]
+    for row, s in summary["rows"].items():
+        if s["iqm"] is None:
+            continue
+        lines.append(f"| {row} | {len(s['seeds'])} | {s['iqm']:.0f} [{s['ci95'][0]:.0f}, "
+                     f"{s['ci95'][1]:.0f}] | {s['never']} | {s['at_step_0']} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
+    parser.add_argument("--analyze", action="store_true")
+    parser.add_argument("--bc", type=float, default=0.0, help="also rows with --bc-weight W")
+    args = parser.parse_args()
+    rows = dict(ROWS)
+    extra: dict = {}
+    if args.bc:
+        for name in ("demos_1_episode", "demos_5_episodes"):
+            rows[f"{name}_bc{args.bc:g}"] = ROWS[name]
+            extra[f"{name}_bc{args.bc:g}"] = {"bc_weight": args.bc, "bc_steps": 2000}
+    if not args.analyze:
+        train_missing(args.seeds, rows, extra)
+    present = [r for r in rows if (HERE / "runs" / r).exists()] or list(rows)
+    summary = analyze(args.seeds, present)
+    (HERE / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (HERE / "table.md").write_text(table(summary))
+    print(table(summary))
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()
