@@ -56,7 +56,7 @@ from ddpg_jax.run.resume import ResumePoint, commit_point, read_point, restore_g
 from ddpg_jax.run.rule import check_not_finished
 from ddpg_jax.run.rundir import CHECKPOINT_DIR, default_run_dir, lock_run_dir, prepare_run_dir
 from ddpg_jax.runlog import RunLog
-from ddpg_jax.tracking import check_track, make_tracker
+from ddpg_jax.tracking import check_tracker_installed, make_tracker
 from ddpg_jax.train_step import (
     LOSS_FIELDS,
     EnvTransition,
@@ -109,7 +109,7 @@ def train(
     """
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other; allowed: one of them")
-    check_track(track)
+    check_tracker_installed(track)
     env, spec = make_env(config.gym_id)  # fails early on a bad id or action space
     try:
         check_resources(config, spec)

@@ -77,3 +77,19 @@ def test_conversion_round_trip_with_twin_critics_layer_norm_and_adamw():
     assert jax.tree.structure(back) == jax.tree.structure(state)
     for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(state), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+# Behaviour cloning on demonstrations: the first 200 transitions (one whole Pendulum
+# episode, so no n-step window of the torch buffer crosses where the JAX demo part ends)
+# are demos; the cloning term decays over 10 of the 12 updates, so both its decay and
+# its end are compared.
+BC = Config(hidden_sizes=(64, 64), demos="demos.npz", bc_weight=2.0, bc_steps=10)
+
+
+@pytest.mark.parametrize("config", [BC, BC.replace(buffer="prioritized", n_step=3, bc_steps=0)],
+                         ids=["uniform-decaying", "prioritized-3-step-constant"])
+@pytest.mark.slow
+def test_behaviour_cloning_updates_float64(config):
+    report = parity.compare_updates(config, steps=12, dtype="float64", demo_size=200)
+    assert report.ok and report.worst(1) <= 1e-12 and report.worst(12) <= 1e-10, \
+        parity.format_updates(report)

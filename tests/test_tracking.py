@@ -79,3 +79,90 @@ def test_tensorboard_events_hold_the_records_and_change_no_metrics(tmp_path):
     assert scalars("eval/mean_return") == [(r["step"], f32(r["mean_return"])) for r in by_kind["eval"]]
     sps = scalars("charts/SPS")
     assert [s for s, _ in sps] == [r["step"] for r in by_kind["train"]] and all(v > 0 for _, v in sps)
+
+
+def test_wandb_is_offline_unless_configured(tmp_path, monkeypatch):
+    from ddpg_jax.tracking import wandb_mode
+
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.netrc
+    for name in ("WANDB_MODE", "WANDB_API_KEY", "WANDB_BASE_URL", "NETRC"):
+        monkeypatch.delenv(name, raising=False)
+    assert wandb_mode() == "offline"
+    (tmp_path / ".netrc").write_text("machine api.wandb.ai\n  login user\n  password secret\n")
+    (tmp_path / ".netrc").chmod(0o600)
+    assert wandb_mode() is None  # a key in ~/.netrc: wandb's own choice (online)
+    (tmp_path / ".netrc").unlink()
+    monkeypatch.setenv("WANDB_API_KEY", "x" * 40)
+    assert wandb_mode() is None
+    monkeypatch.delenv("WANDB_API_KEY")
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    assert wandb_mode() is None  # wandb reads WANDB_MODE itself
+
+
+def test_missing_wandb_names_the_install_command(monkeypatch, tmp_path):
+    import importlib.util
+
+    from ddpg_jax.tracking import check_tracker_installed
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a))
+    with pytest.raises(ValueError, match=r"^track='wandb' needs the wandb package; install it with: "
+                                         r"pip install \"ddpg_jax\[wandb\]\"$"):
+        train(Config(total_steps=10, **TINY), tmp_path / "run", quiet=True, track="wandb")
+    assert not (tmp_path / "run").exists()
+
+
+def wandb_history(run_root) -> list[tuple[int, dict]]:
+    """``(step, {tag: value})`` of every history record of the offline run under
+    ``run_root``, read from its ``.wandb`` file: LevelDB's log format (32 KiB blocks of
+    records with a 7-byte header: CRC, length, type) after a 7-byte ``:W&B`` header, each
+    record a ``wandb_internal_pb2.Record`` (wandb 0.31 ships no Python reader of it)."""
+    import json
+    import struct
+
+    from wandb.proto import wandb_internal_pb2
+
+    (path,) = list(run_root.glob("wandb/offline-run-*/run-*.wandb"))
+    data = path.read_bytes()
+    assert data[:4] == b":W&B"
+    pos, block, parts, rows = 7, 32768, b"", []
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:  # a block's tail too short for a header is padding
+            pos += block - pos % block
+            continue
+        length, kind = struct.unpack("<HB", data[pos + 4:pos + 7])
+        parts += data[pos + 7:pos + 7 + length]
+        pos += 7 + length
+        if kind in (1, 4):  # a whole record, or the last piece of one
+            record = wandb_internal_pb2.Record()
+            record.ParseFromString(parts)
+            parts = b""
+            if record.WhichOneof("record_type") == "history":
+                rows.append((record.history.step.num, {
+                    item.key or "/".join(item.nested_key): json.loads(item.value_json)
+                    for item in record.history.item}))
+    return rows
+
+
+@pytest.mark.slow
+def test_wandb_offline_run_holds_the_records_of_metrics_jsonl(tmp_path, monkeypatch):
+    pytest.importorskip("wandb", reason="the wandb extra is not installed (pip install -e '.[wandb]')")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb_dir"))
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    cfg = Config(total_steps=500, **TINY)
+    train(cfg, tmp_path / "tracked", quiet=True, track="wandb")
+    history = wandb_history(tmp_path / "wandb_dir")
+    logged = {(step, tag): value for step, row in history for tag, value in row.items()
+              if not tag.startswith("_") and tag != "charts/SPS"}
+    expected = {}
+    for r in read_metrics(tmp_path / "tracked"):
+        for key, value in r.items():
+            if key not in ("kind", "step", "episode") and isinstance(value, (int, float)):
+                tag = {"return": "charts/episodic_return", "length": "charts/episodic_length",
+                       "critic_loss": "losses/qf1_loss", "actor_loss": "losses/actor_loss",
+                       "q_mean": "losses/qf1_values"}.get(key, f"{r['kind']}/{key}")
+                expected[(r["step"], tag)] = value
+    assert len(expected) > 20 and logged == expected  # the same numbers, exactly (JSON)
+    sps = [row["charts/SPS"] for _, row in history if "charts/SPS" in row]
+    assert len(sps) == 5 and all(v > 0 for v in sps)  # on each train record (the first: since step 0)

@@ -42,9 +42,11 @@ def train_parser() -> argparse.ArgumentParser:
         "with --on-device: the runs' seeds, e.g. 0-7, 0,3,5 or 0-3,8, each once (default: --seed)"))
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar when stderr is a terminal (default: True)")
-    parser.add_argument("--track", choices=["tensorboard"], default=None, help=(
+    parser.add_argument("--track", choices=["tensorboard", "wandb"], default=None, help=(
         "host loop: also write the records of metrics.jsonl as TensorBoard event files, to "
-        "RUN_DIR/tensorboard (view: tensorboard --logdir runs) (default: None)"))
+        "RUN_DIR/tensorboard (view: tensorboard --logdir runs), or log them to Weights & "
+        "Biases, offline to RUN_DIR/wandb unless W&B is configured (WANDB_MODE, or an API "
+        "key) (default: None)"))
     parser.add_argument("--print-config", action="store_true", help=(
         "print the effective config (the file and every flag applied) as TOML, and exit "
         "without training (default: off)"))

@@ -102,16 +102,23 @@ def collect_transitions(config: Config, count: int, seed: int) -> dict[str, np.n
 
 
 def _fill_buffers(buffer, ref, data: dict[str, np.ndarray], jdtype):
-    """Writes ``data`` into the JAX buffer (returns its state) and the torch one."""
+    """Writes ``data`` into the JAX buffer (returns its state) and the torch one; with a
+    JAX buffer of ``demo_size`` D, its first D items go into the demo part (``load_demos``),
+    the slots the torch buffer writes them to as well."""
     transitions = Transition(
         obs=jnp.asarray(data["obs"], jdtype), action=jnp.asarray(data["action"], jdtype),
         reward=jnp.asarray(data["reward"], jdtype), next_obs=jnp.asarray(data["next_obs"], jdtype),
         terminated=jnp.asarray(data["done"], jdtype), episode_end=jnp.asarray(data["episode_end"], jdtype))
 
+    demo_size = buffer.demo_size
+
     @jax.jit
     def add_all(xs):
-        example = jax.tree.map(lambda x: x[0], xs)
-        return jax.lax.scan(lambda s, x: (buffer.add(s, x), None), buffer.init(example), xs)[0]
+        state = buffer.init(jax.tree.map(lambda x: x[0], xs))
+        if demo_size:
+            state = buffer.load_demos(state, jax.tree.map(lambda x: x[:demo_size], xs))
+        rest = jax.tree.map(lambda x: x[demo_size:], xs)
+        return jax.lax.scan(lambda s, x: (buffer.add(s, x), None), state, rest)[0]
 
     for i in range(len(data["reward"])):
         ref.push(data["obs"][i], data["action"][i], data["reward"][i], data["next_obs"][i],
@@ -136,12 +143,12 @@ def powered_priorities(buffer, buffer_state, dtype) -> np.ndarray:
 class _Comparison:
     """One ``compare_updates`` run: both sides' states and the rows recorded so far."""
 
-    def __init__(self, config: Config, jdtype, tdtype):
+    def __init__(self, config: Config, jdtype, tdtype, demo_size: int = 0):
         torch, torch_ref, convert = torch_modules()
         self.torch, self.convert, self.config, self.jdtype = torch, convert, config, jdtype
         data = collect_transitions(config, max(1000, config.batch_size), config.seed)
         obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
-        self.ts = train_step_for(config, obs_dim, act_dim, jdtype)
+        self.ts = train_step_for(config, obs_dim, act_dim, jdtype, demo_size)
         self.jax_state = jax.jit(self.ts.agent.init)(jax.random.PRNGKey(config.seed))
         self.ref = torch_ref.DDPG(config, obs_dim, act_dim, tdtype)
         convert.load_agent_state(self.ref, self.jax_state)
@@ -238,7 +245,7 @@ class _Comparison:
             u = stratified_uniforms(key, config.batch_size, self.jdtype)
             own = self.ref.replay_buffer.find(torch.from_numpy(np.array(u)))
             self.mismatches += int((own != slots).sum())
-        torch_info = self.ref.learn(slots, self.target_noise(key))
+        torch_info = self.ref.learn(slots, self.target_noise(key), self.ts.buffer.demo_size)
         if not compare:
             return
         batch = self.ref.replay_buffer.sample(slots)  # learn changes priorities only
@@ -254,7 +261,8 @@ class _Comparison:
         self.snapshot(k)
 
 
-def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") -> UpdateParity:
+def compare_updates(config: Config, steps: int = 500, dtype: str = "float32",
+                    demo_size: int = 0) -> UpdateParity:
     """Runs ``steps`` updates of both implementations, each on the batch its own replay
     buffer gives, and compares them after 0, 1 and ``steps`` updates.
 
@@ -272,6 +280,8 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
       config: the run's config (sizes, learning rates, γ, τ, batch size, replay, seed).
       steps: number of updates (>= 1).
       dtype: ``"float32"`` or ``"float64"`` (JAX with ``jax_enable_x64``, torch.float64).
+      demo_size: the first ``demo_size`` transitions are demonstrations: the JAX buffer's
+        demo part, and the behaviour-cloning term's items on both sides (``bc_weight``).
 
     Raises:
       ValueError: bad ``steps`` or ``dtype``, or torch is not installed.
@@ -280,7 +290,7 @@ def compare_updates(config: Config, steps: int = 500, dtype: str = "float32") ->
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps={steps!r} is invalid; allowed: an integer >= 1")
     with precision(dtype) as (jdtype, tdtype):
-        run = _Comparison(config, jdtype, tdtype)
+        run = _Comparison(config, jdtype, tdtype, demo_size)
         primed = run.prime_priorities() if run.ts.buffer.prioritized else None
         run.snapshot(0)
         if primed is not None:

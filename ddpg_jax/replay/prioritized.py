@@ -92,9 +92,10 @@ def make_prioritized_buffer(
     Raises:
       ValueError: naming the first invalid argument.
     """
+    make_ring_buffer(capacity)  # the capacity's check comes first
+    check_n_step(n_step, capacity)
     check_demo_size(demo_size, capacity, n_step)
     ring = make_ring_buffer(capacity, demo_size)
-    check_n_step(n_step, capacity)
     check_per(alpha, beta0, beta_steps)  # the α bound needs per_eps: Config checks it
     tree_fns = make_sum_tree(capacity, fanout, dtype)
     # The float settings when no Hyperparams are given (a train step passes its own).

@@ -31,9 +31,10 @@ def make_uniform_buffer(capacity: int, n_step: int = 1, gamma: float = 0.99,
       ValueError: on a capacity < 1, an n_step outside ``[1, capacity]``, or a
         demo_size that leaves fewer than n_step slots for the agent.
     """
+    make_ring_buffer(capacity)  # the capacity's check comes first
+    check_n_step(n_step, capacity)
     check_demo_size(demo_size, capacity, n_step)
     ring = make_ring_buffer(capacity, demo_size)
-    check_n_step(n_step, capacity)
     default_powers = nstep.discount_powers(gamma, n_step)
 
     def add(state: RingState, item, hyper=None) -> RingState:

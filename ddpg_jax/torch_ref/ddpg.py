@@ -86,6 +86,7 @@ class DDPG:
         self.learning_rates = {"actor": config.actor_lr, "critic": config.critic_lr}
         self.lr_decay_steps = config.lr_decay_steps
         self.lr_final_fraction = config.lr_final_fraction
+        self.bc_weight, self.bc_steps = config.bc_weight, config.bc_steps
         self.dtype = dtype
         self.updates = 0  # number of update() calls so far
 
@@ -150,8 +151,23 @@ class DDPG:
         self._step(optimizer, critic, critic_loss)
         return critic_loss.detach(), current_q.detach()
 
+    def actor_loss(self, batch: Batch, demo_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``-Q(s, μ(s)).mean()``; with ``bc_weight``, plus the behaviour-cloning term
+        ``W_t · Σ m ||μ(s) - a||² / max(Σ m, 1)`` over the demo items ``m = demo_mask``,
+        ``W_t`` decayed linearly to 0 over ``bc_steps`` updates (0: constant)."""
+        action = self.actor(batch.state)
+        loss = -self.critic(batch.state, action).mean()
+        if self.bc_weight:
+            left = min(max(1.0 - self.updates / self.bc_steps, 0.0), 1.0) if self.bc_steps else 1.0
+            mask = (torch.zeros(action.shape[0], dtype=self.dtype) if demo_mask is None
+                    else demo_mask.to(self.dtype))
+            squared = (action - batch.action).pow(2).sum(dim=1)
+            loss = loss + self.bc_weight * left * ((mask * squared).sum() / mask.sum().clamp(min=1.0))
+        return loss
+
     def update(self, batch: Batch, weights: torch.Tensor | None = None,
-               target_noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+               target_noise: torch.Tensor | None = None,
+               demo_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """One DDPG update on ``batch`` (with TD3's changes where the config has them).
 
         Args:
@@ -160,6 +176,7 @@ class DDPG:
             plain mean, ``F.mse_loss``).
           target_noise: ``[B, action_dim]`` standard normal under the target policy
             smoothing (None: drawn with ``torch.randn``); unused without smoothing.
+          demo_mask: ``[B]`` bool, the demonstration items (the cloning term's; None: none).
 
         Returns:
           ``critic_loss`` (with twin critics, the mean of both), ``actor_loss``, ``q_mean``
@@ -180,14 +197,14 @@ class DDPG:
         current_q = steps[0][1]  # critic 1's
 
         if (self.updates + 1) % self.policy_delay == 0:  # TD3's `total_it % policy_freq == 0`
-            actor_loss = -self.critic(batch.state, self.actor(batch.state)).mean()
+            actor_loss = self.actor_loss(batch, demo_mask)
             self._step(self.actor_optimizer, self.actor, actor_loss)
             for critic, critic_target in zip(self.critics, self.critic_targets, strict=True):
                 _soft_update(critic, critic_target, self.tau)
             _soft_update(self.actor, self.actor_target, self.tau)
         else:
             with torch.no_grad():
-                actor_loss = -self.critic(batch.state, self.actor(batch.state)).mean()
+                actor_loss = self.actor_loss(batch, demo_mask)
         self.updates += 1
         return {
             "critic_loss": critic_loss,
@@ -197,20 +214,22 @@ class DDPG:
             "td_error": target_q - current_q,
         }
 
-    def learn(self, indices: torch.Tensor,
-              target_noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def learn(self, indices: torch.Tensor, target_noise: torch.Tensor | None = None,
+              demo_size: int = 0) -> dict[str, torch.Tensor]:
         """Updates on the replay buffer's slots ``indices: [B]``; with prioritized replay,
-        weighs them first and sets their priorities after. ``target_noise`` as ``update``'s.
+        weighs them first and sets their priorities after. ``target_noise`` as ``update``'s;
+        slots below ``demo_size`` are demonstrations (the cloning term's mask).
 
         Returns:
           ``update``'s dict, plus ``weights: [B]`` (prioritized replay only).
         """
         batch = self.replay_buffer.sample(indices)
+        demo_mask = indices < demo_size
         if not isinstance(self.replay_buffer, PrioritizedReplayBuffer):
-            return self.update(batch, target_noise=target_noise)
+            return self.update(batch, target_noise=target_noise, demo_mask=demo_mask)
         beta = beta_by_updates(self.per_beta0, self.per_beta_steps, self.updates)
         weights = self.replay_buffer.weights(indices, beta)
-        info = self.update(batch, weights, target_noise)
+        info = self.update(batch, weights, target_noise, demo_mask)
         self.replay_buffer.update_priorities(indices, info["td_error"][:, 0].abs() + self.per_eps)
         return {**info, "weights": weights}
 

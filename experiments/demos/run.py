@@ -3,8 +3,11 @@ buffer's demo part (``train --demos``), 10 seeds each, host loop; then IQM and 9
 bootstrap CIs (``ddpg_jax.stats``) into summary.json and table.md.
 
 The runs are interleaved by seed (seed 0 of every row, then seed 1, ...), so that a
-partial run still compares the rows on the same seeds; a run whose ``eval.json`` exists
-is kept. ``--analyze`` only reads the runs.
+partial run still compares the rows on the same seeds. Only the steps to -200 are
+measured, so a run stops at its first evaluation at or above -200 (the metrics files up
+to there are those of the full run; eval.json is written only by a run that never gets
+there); a run whose metrics.jsonl already holds such an evaluation, or that has an
+eval.json, is kept. ``--analyze`` only reads the runs.
 
     python experiments/demos/run.py                 # train what is missing, then analyze
     python experiments/demos/run.py --analyze       # the table from the runs on disk
@@ -29,21 +32,54 @@ def run_dir(row: str, seed: int) -> Path:
     return HERE / "runs" / row / f"seed{seed}"
 
 
+class Reached(Exception):
+    """Raised from the evaluation that first reaches the level: the run stops there."""
+
+
+def stop_at(level: float) -> None:
+    """Makes the host loop stop a run after its first evaluation at or above ``level``."""
+    from ddpg_jax import loop
+
+    evaluate = loop._Run.evaluate
+
+    def evaluate_then_stop(self, step: int) -> None:
+        evaluate(self, step)
+        if self.c.evals[-1]["mean_return"] >= level:
+            self.log.flush()
+            raise Reached(step)
+
+    loop._Run.evaluate = evaluate_then_stop
+
+
+def finished(out: Path) -> bool:
+    from ddpg_jax.runlog import read_metrics
+
+    if (out / "eval.json").exists():
+        return True
+    if not (out / "metrics.jsonl").exists():
+        return False
+    return any(r["kind"] == "eval" and r["mean_return"] >= -200.0 for r in read_metrics(out))
+
+
 def train_missing(seeds: list[int], rows: dict[str, Path | None], extra: dict) -> None:
     from ddpg_jax import compile_cache
     from ddpg_jax.config import Config
     from ddpg_jax.loop import train
 
     compile_cache.enable(None)
+    stop_at(-200.0)
     for seed in seeds:
         for row, demos in rows.items():
             out = run_dir(row, seed)
-            if (out / "eval.json").exists():
+            if finished(out):
                 continue
             config = Config(seed=seed, demos=str(demos) if demos else "", **SETTINGS,
                             **(extra.get(row, {}) if demos else {}))
-            result = train(config, out, overwrite=True, quiet=True, progress=False)
-            print(f"{row} seed {seed}: final {result['mean_return']:.1f}", flush=True)
+            try:
+                result = train(config, out, overwrite=True, quiet=True, progress=False)
+                print(f"{row} seed {seed}: never -200, final {result['mean_return']:.1f}", flush=True)
+            except Reached as e:
+                print(f"{row} seed {seed}: -200 at step {e.args[0]}", flush=True)
 
 
 def analyze(seeds: list[int], rows: list[str]) -> dict:
@@ -52,7 +88,7 @@ def analyze(seeds: list[int], rows: list[str]) -> dict:
 
     summary = {"settings": SETTINGS, "never": NEVER, "rows": {}}
     for row in rows:
-        done = [s for s in seeds if (run_dir(row, s) / "eval.json").exists()]
+        done = [s for s in seeds if finished(run_dir(row, s))]
         to200 = {}
         for s in done:
             evals = [r for r in read_metrics(run_dir(row, s)) if r["kind"] == "eval"]
