@@ -173,8 +173,11 @@ def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.floa
       dtype: as above.
 
     Raises:
-      ValueError: ``config.env_id`` has no JAX environment, or ``config.pixels``.
+      ValueError: ``config.env_id`` has no JAX environment, ``config.pixels``, or
+        ``config.demos`` (demonstrations are the host loop's).
     """
+    if config.demos:
+        raise ValueError(f"demos={config.demos!r} is the host loop's; allowed: --demos without --on-device")
     if env is None:
         check_env(config.env_id, config.pixels)
         env = make_jax_env(config.env_id, dtype)

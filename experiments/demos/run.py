@@ -120,16 +120,20 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     parser.add_argument("--analyze", action="store_true")
-    parser.add_argument("--bc", type=float, default=0.0, help="also rows with --bc-weight W")
+    parser.add_argument("--bc", type=float, default=0.0, help=(
+        "train the rows with --bc-weight W (decayed over 2 000 updates) instead"))
+    parser.add_argument("--episodes", type=int, nargs="+", default=[1, 5], help="with --bc: these rows")
     args = parser.parse_args()
-    rows = dict(ROWS)
-    extra: dict = {}
+    rows, extra = dict(ROWS), {}
     if args.bc:
-        for name in ("demos_1_episode", "demos_5_episodes"):
+        rows = {}
+        for n in args.episodes:
+            name = f"demos_{n}_episode{'s' if n > 1 else ''}"
             rows[f"{name}_bc{args.bc:g}"] = ROWS[name]
             extra[f"{name}_bc{args.bc:g}"] = {"bc_weight": args.bc, "bc_steps": 2000}
     if not args.analyze:
         train_missing(args.seeds, rows, extra)
+    rows = {**ROWS, **{r.name: None for r in sorted((HERE / "runs").glob("*_bc*"))}}
     present = [r for r in rows if (HERE / "runs" / r).exists()] or list(rows)
     summary = analyze(args.seeds, present)
     (HERE / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
