@@ -322,8 +322,6 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
                                       stats(state, "actor"), critic_stats, bc)
         return state, actor_loss
 
-
-
     def update(key: jax.Array, state: AgentState, batch: Batch, weights: jax.Array | None = None,
                hyper: Hyperparams | None = None, demo_mask: jax.Array | None = None):
         """One DDPG update (with TD3's changes where the config turns them on).

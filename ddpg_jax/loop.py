@@ -34,9 +34,9 @@ import numpy as np
 
 from ddpg_jax.checkpoint import checkpoint_path
 from ddpg_jax.config import Config
+from ddpg_jax.console import Progress, StopSignals
 from ddpg_jax.demos import FIELDS as DEMO_FIELDS
 from ddpg_jax.demos import read_demos
-from ddpg_jax.console import Progress, StopSignals
 from ddpg_jax.envs import (
     EnvSpec,
     EnvStep,

@@ -102,7 +102,6 @@ def test_wandb_is_offline_unless_configured(tmp_path, monkeypatch):
 def test_missing_wandb_names_the_install_command(monkeypatch, tmp_path):
     import importlib.util
 
-    from ddpg_jax.tracking import check_tracker_installed
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a))
