@@ -100,19 +100,18 @@ def analyze(seeds: list[int], rows: list[str]) -> dict:
             "seeds": done, "steps_to_-200": to200,
             "iqm": iqm(values) if values else None,
             "ci95": list(bootstrap_ci(values, iqm)) if values else None,
-            "never": sum(v == NEVER for v in values),
-            "at_step_0": sum(v == 0 for v in values)}
+            "never": sum(v == NEVER for v in values)}
     return summary
 
 
 def table(summary: dict) -> str:
-    lines = ["| demonstrations | runs | steps to -200, IQM [95% CI] | never reached | reached at step 0 |",
-             "|---|---:|---:|---:|---:|"]
+    lines = ["| row | runs | steps to -200, IQM [95% CI] | never reached (counted as 4 250) |",
+             "|---|---:|---:|---:|"]
     for row, s in summary["rows"].items():
         if s["iqm"] is None:
             continue
         lines.append(f"| {row} | {len(s['seeds'])} | {s['iqm']:.0f} [{s['ci95'][0]:.0f}, "
-                     f"{s['ci95'][1]:.0f}] | {s['never']} | {s['at_step_0']} |")
+                     f"{s['ci95'][1]:.0f}] | {s['never']} |")
     return "\n".join(lines) + "\n"
 
 
