@@ -29,6 +29,7 @@ from ddpg_jax.config_text import (  # noqa: F401 (the caps are importable from h
     show,
     toml_value,
 )
+from ddpg_jax.env_params import MAX_LATENCY, parse_ranges
 from ddpg_jax.pixel_format import pixels_id
 from ddpg_jax.replay_settings import FLOAT32_MAX, check_n_step, check_per
 
@@ -41,6 +42,7 @@ INT32_MAX = 2**31 - 1
 UINT32_MAX = 2**32 - 1
 SEED_FIELDS = ("seed", "eval_seed")
 MAX_EVAL_EPISODES = 10_000
+OPTIONAL_STRINGS = ("randomize",)  # string fields that may be empty (off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +142,14 @@ class Config:
     policy_delay: int = 1
     """TD3's delayed policy updates: the actor and both targets update on every d-th critic update (1: every update)."""
 
+    # Training for robustness (on-device loop only; ddpg_jax/envs/perturbed.py).
+    randomize: str = ""
+    """Domain randomization: each episode draws these physical parameters uniformly, NAME=LOW:HIGH[,...], e.g. mass=0.7:1.3,length=0.8:1.2 (Pendulum-v1: mass, length, gravity, max_torque; '': off)."""
+    train_obs_noise: float = 0.0
+    """σ of Gaussian noise on every observation during training (evaluations stay nominal; 0: off)."""
+    train_latency: int = 0
+    """During training the action is applied this many steps late (evaluations stay nominal; 0: off)."""
+
     def __post_init__(self) -> None:
         _check_sizes(self)
         _check_types(self)
@@ -184,6 +194,7 @@ class Config:
             _fail(self, "env_id", "a registered Gymnasium id without a 'module:' prefix")
         _check_replay(self)
         _check_switches(self)
+        _check_robust_training(self)
 
     @property
     def gym_id(self) -> str:
@@ -295,7 +306,7 @@ def _check_types(cfg: Config) -> None:
                 _fail(cfg, f.name, f"a finite float32 number (|x| <= {FLOAT32_MAX:.4g})")
             object.__setattr__(cfg, f.name, as_float)
         elif isinstance(default, str):
-            if not isinstance(value, str) or not value:
+            if not isinstance(value, str) or not (value or f.name in OPTIONAL_STRINGS):
                 _fail(cfg, f.name, "a non-empty string")
         elif f.name == "hidden_sizes":
             if not isinstance(value, (tuple, list)) or not all(
@@ -319,6 +330,13 @@ def _check_switches(cfg: Config) -> None:
         _fail(cfg, "critic_dropout", "a number in [0, 1)")
     _non_negative(cfg, "weight_decay", "grad_clip_norm", "target_policy_noise")
     _positive(cfg, "target_noise_clip", "policy_delay")
+
+
+def _check_robust_training(cfg: Config) -> None:
+    parse_ranges(cfg.randomize, cfg.env_id)
+    _non_negative(cfg, "train_obs_noise", "train_latency")
+    if cfg.train_latency > MAX_LATENCY:
+        _fail(cfg, "train_latency", f"an integer in [0, {MAX_LATENCY}]")
 
 
 def _positive(cfg: Config, *names: str) -> None:

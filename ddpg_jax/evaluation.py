@@ -26,7 +26,8 @@ Policy = Callable[[np.ndarray], np.ndarray]  # obs [N, obs_dim] -> action [N, ac
 
 
 def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
-             progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[int], None] | None = None,
+             wrap: Callable[[Any, int], Any] | None = None) -> dict[str, Any]:
     """Runs ``episodes`` deterministic episodes and returns the metrics.
 
     Args:
@@ -36,6 +37,8 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
       eval_seed: episode ``i`` starts from ``reset(seed=eval_seed + i)``.
       progress: called after each time step with the environment steps run so far
         (over all episodes).
+      wrap: ``wrap(env, i)`` -> the environment episode ``i`` runs in (Gymnasium
+        wrappers of a robustness condition; None: the environment as made).
 
     Returns:
       On every environment ``mean_return``, ``std_return``, ``returns`` (per episode) and
@@ -43,6 +46,8 @@ def evaluate(policy: Policy, env_id: str, episodes: int, eval_seed: int,
       ``envs.extra_metrics(env_id)`` (none for most environments).
     """
     envs, specs = zip(*(make_env(env_id) for _ in range(episodes)))
+    if wrap is not None:
+        envs = tuple(wrap(env, i) for i, env in enumerate(envs))
     spec = specs[0]
     extras = extra_metrics(env_id)
     obs = np.stack([env.reset(seed=eval_seed + i)[0] for i, env in enumerate(envs)])

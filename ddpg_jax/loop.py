@@ -107,6 +107,7 @@ def train(
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other; allowed: one of them")
     check_track(track)
+    check_host_loop(config)
     env, spec = make_env(config.gym_id)  # fails early on a bad id or action space
     try:
         check_resources(config, spec)
@@ -125,6 +126,14 @@ def train(
             return run.train()
     finally:
         env.close()
+
+
+def check_host_loop(config: Config) -> None:
+    """Raises a one-line ``ValueError`` for the fields only the device loop has."""
+    for name in ("randomize", "train_obs_noise", "train_latency"):
+        if getattr(config, name):
+            raise ValueError(f"{name}={getattr(config, name)!r} needs the on-device loop; allowed: "
+                             f"--on-device (Pendulum-v1, MountainCarContinuous-v0), or {name} off")
 
 
 def _resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSpec, env) -> ResumePoint:

@@ -24,7 +24,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "ddpg_jax"
 # importers fit (marked "placed").
 FLOORS: dict[str, float] = {
     # 0: import nothing of the package (placed)
-    "lazy": 0, "replay_settings": 0, "pixel_format": 0, "config_text": 0,
+    "lazy": 0, "replay_settings": 0, "pixel_format": 0, "config_text": 0, "env_params": 0,
     # 1
     "config": 1, "networks": 1, "optim": 1, "noise": 1, "replay": 1, "envs": 1, "stats": 1,
     "runlog": 1, "errors": 1,
@@ -40,6 +40,7 @@ FLOORS: dict[str, float] = {
     # 5
     "loop": 5, "ondevice": 5, "parity": 5, "export": 5,
     "run_evaluation": 5,  # placed: a run directory's evaluation, over run/ and evaluation
+    "robustness": 5,  # placed: a grid of conditions over run/, evaluation and the JAX envs
     # 6, 7
     "sweep": 6,
     "cli": 7,

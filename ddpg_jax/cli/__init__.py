@@ -18,7 +18,7 @@ import traceback
 
 from ddpg_jax import __version__
 from ddpg_jax.cli.args import COMMANDS
-from ddpg_jax.cli.runs import _evaluate, _export, _info, _parity, _plot
+from ddpg_jax.cli.runs import _evaluate, _export, _info, _parity, _plot, _robustness
 from ddpg_jax.cli.sweep import _report, _sweep
 from ddpg_jax.cli.train import _train
 
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ddpg-jax {__version__}")
         return 0
     command, rest = argv[0], argv[1:]
-    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "export": _export, "parity": _parity,
+    handlers = {"train": _train, "evaluate": _evaluate, "plot": _plot, "export": _export, "robustness": _robustness, "parity": _parity,
                 "sweep": _sweep, "report": _report, "info": _info}
     if command not in handlers:
         print(f"ddpg-jax: unknown command {command!r}; allowed: {', '.join(handlers)}", file=sys.stderr)

@@ -26,6 +26,7 @@ COMMANDS = {
     "evaluate": "evaluate a run's checkpoint deterministically (optionally render a video)",
     "plot": "plot the learning curves of one or more runs",
     "export": "export a finished run's actor: ONNX, a NumPy controller or TorchScript",
+    "robustness": "evaluate finished runs' policies over a grid of noise, latency and physical parameters",
     "parity": "compare the JAX agent with the PyTorch reference, number for number",
     "sweep": "run or continue a hyperparameter sweep from a sweep file (Optuna)",
     "report": "write a Markdown report, with figures, of a sweep",

@@ -74,6 +74,38 @@ def _export(argv: list[str]) -> int:
     return 0
 
 
+def _robustness(argv: list[str]) -> int:
+    parser = _Parser(prog="ddpg-jax robustness", description=COMMANDS["robustness"] + (
+        "; writes robustness.csv, .json and .png and prints the table. On a JAX environment "
+        "the whole grid is one compiled call; elsewhere Gymnasium wrappers"))
+    parser.add_argument("run_dirs", type=Path, nargs="+", help="run directories of one environment that finished training (each one's final checkpoint is evaluated)")
+    parser.add_argument("--grid", action="append", default=None, metavar="NAME=V1,V2,...", help=(
+        "an axis and its values, once for a 1-D sweep, twice for a 2-D heatmap; NAME is obs_noise "
+        "(sigma on each observation), action_noise (sigma on the [-1, 1] action), latency (steps "
+        "the action is applied late) or, for Pendulum-v1, mass, length, gravity, max_torque "
+        "(default: each of obs_noise=0,0.05,0.1,0.2, latency=0,1,2, action_noise=0,0.1,0.3 and, "
+        "where the environment has them, mass=0.7,1,1.3, length=0.8,1,1.2 alone)"))
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per cell (default: the first run's eval_episodes)")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="where to write (default: RUN_DIR/robustness for one run, robustness/ beside the first run for several)")
+    parser.add_argument("--gymnasium", action="store_true", help="evaluate in Gymnasium with wrappers even on a JAX environment (default: off)")
+    parser.add_argument("--json", action="store_true", help="print robustness.json's contents instead of the table")
+    args = parser.parse_args(argv)
+    from ddpg_jax.robustness import evaluate_robustness
+
+    result = evaluate_robustness(args.run_dirs, args.grid, episodes=args.episodes, out=args.out,
+                                 gymnasium=args.gymnasium)
+    table = result.pop("table")
+    if args.json:
+        print(json.dumps(result, indent=2, allow_nan=False))
+        return 0
+    print(f"{result['env_id']}: {len(result['runs'])} run(s), {result['episodes']} episodes per "
+          f"cell from seed {result['eval_seed']} ({result['path']})")
+    print(table)
+    for path in result["paths"]:
+        print(f"wrote {path}")
+    return 0
+
+
 def _parity(argv: list[str]) -> int:
     parser = _Parser(
         prog="ddpg-jax parity", description=COMMANDS["parity"] + " (needs torch). Exit status 1 "

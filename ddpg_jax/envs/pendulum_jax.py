@@ -159,16 +159,7 @@ def make_pendulum(
           step, ``terminated`` is always false and ``truncated`` is true from the
           ``max_episode_steps``-th step of the episode on.
         """
-        th, thdot = state.theta, state.thetadot
-        u = jnp.clip(jnp.asarray(action, dtype), -MAX_TORQUE, MAX_TORQUE)[0]
-        costs = angle_normalize(th) ** 2 + 0.1 * thdot**2 + 0.001 * u**2
-        new_thdot = thdot + (gravity_term * jnp.sin(th) + torque_term * u) * DT
-        new_thdot = jnp.clip(new_thdot, -MAX_SPEED, MAX_SPEED)
-        new_th = th + new_thdot * DT
-        new_state = PendulumState(new_th, new_thdot, state.t + 1)
-        terminated = jnp.zeros((), jnp.bool_)
-        truncated = new_state.t >= max_episode_steps
-        return new_state, observe(new_state), -costs, terminated, truncated
+        return _step(state, action, dtype, MAX_TORQUE, gravity_term, torque_term, max_episode_steps)
 
     return Pendulum(
         reset=reset,
@@ -181,6 +172,43 @@ def make_pendulum(
         action_high=np.full((1,), MAX_TORQUE, dtype),
         max_episode_steps=max_episode_steps,
     )
+
+
+def _step(state, action, dtype, max_torque, gravity_term, torque_term, max_episode_steps):
+    """Gymnasium's step with the torque limit and the two terms of θ̈ given (Python
+    floats for the nominal pendulum, traced arrays for ``step_with``)."""
+    th, thdot = state.theta, state.thetadot
+    u = jnp.clip(jnp.asarray(action, dtype), -max_torque, max_torque)[0]
+    costs = angle_normalize(th) ** 2 + 0.1 * thdot**2 + 0.001 * u**2
+    new_thdot = thdot + (gravity_term * jnp.sin(th) + torque_term * u) * DT
+    new_thdot = jnp.clip(new_thdot, -MAX_SPEED, MAX_SPEED)
+    new_th = th + new_thdot * DT
+    new_state = PendulumState(new_th, new_thdot, state.t + 1)
+    terminated = jnp.zeros((), jnp.bool_)
+    truncated = new_state.t >= max_episode_steps
+    observation = jnp.stack([jnp.cos(new_th), jnp.sin(new_th), new_thdot])
+    return new_state, observation, -costs, terminated, truncated
+
+
+def make_step_with(max_episode_steps: int = MAX_EPISODE_STEPS, dtype: Any = jnp.float32):
+    """``step_with(params, state, action)``: ``make_pendulum``'s step with the physical
+    parameters as (traced) arguments, so that a grid of them vmaps.
+
+    ``params`` maps ``mass``, ``length``, ``gravity`` and ``max_torque`` (``env_params.
+    PHYSICAL``'s names for Gymnasium's ``m``, ``l``, ``g``, ``max_torque``) to ``[]``
+    arrays. The action is clipped at ``max_torque``; the reward's torque cost is on the
+    clipped torque, as Gymnasium's.
+    """
+    dtype = jnp.dtype(dtype)
+
+    def step_with(params, state, action):
+        mass, length = (jnp.asarray(params[k], dtype) for k in ("mass", "length"))
+        gravity, max_torque = (jnp.asarray(params[k], dtype) for k in ("gravity", "max_torque"))
+        gravity_term = 3.0 * gravity / (2.0 * length)
+        torque_term = 3.0 / (mass * length**2)
+        return _step(state, action, dtype, max_torque, gravity_term, torque_term, max_episode_steps)
+
+    return step_with
 
 
 def _upright(obs, action, xp):

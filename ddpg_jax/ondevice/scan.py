@@ -35,6 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ddpg_jax.config import Config
 from ddpg_jax.envs import JAX_ENVS, JaxEnv, make_jax_env
+from ddpg_jax.envs.perturbed import config_training_env
 from ddpg_jax.train_step import EnvTransition, TrainState, TrainStep, train_step_for
 
 ENV_KEY_STREAM = 1  # the environment's key is fold_in(PRNGKey(seed), ENV_KEY_STREAM)
@@ -177,7 +178,7 @@ def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.floa
     """
     if env is None:
         check_env(config.env_id, config.pixels)
-        env = make_jax_env(config.env_id, dtype)
+        env = config_training_env(config, dtype)  # its own, unless randomize or train_* are on
     spec = env.spec
     ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype)
     scale = _scaler(spec, dtype)

@@ -21,9 +21,10 @@ from ddpg_jax.train_step import TrainState, TrainStep, train_step_for
 def _template(config: Config, ts: TrainStep, obs_dim: int, act_dim: int, kind: str):
     if kind != JAX:
         return template(ts, obs_dim, act_dim)
-    from ddpg_jax.envs import jax_env_template, make_jax_env
+    from ddpg_jax.envs import jax_env_template
+    from ddpg_jax.envs.perturbed import config_training_env
 
-    return template(ts, obs_dim, act_dim, jax_env_template(make_jax_env(config.env_id)))
+    return template(ts, obs_dim, act_dim, jax_env_template(config_training_env(config)))
 
 
 def load_run(run_dir: str | Path, checkpoint: str | Path | None = None) -> tuple[Config, TrainStep, TrainState]:
