@@ -22,6 +22,7 @@ nav:
       - Many seeds and the device loop: many-seeds.md
       - Sweeps: sweeps.md
       - Checkpoints and resume: checkpoints.md
+      - Robustness and randomization: robustness.md
       - Parity with PyTorch: parity.md
   - API reference: api.md
   - Design: design.md
