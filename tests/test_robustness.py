@@ -117,6 +117,8 @@ def test_latency_applies_the_action_late_and_physics_changes_the_dynamics():
     base, _ = env.spec.reset_to_start(start)
     # Latency 2: the environment gets 0, 0 (the bounds' midpoint), then the actions in order.
     assert _rollout(perturbed.step, late, actions) == _rollout(env.step, base, [0.0, 0.0, *actions[:3]])
+    late, _ = perturbed.reset_in(_condition(perturbed, latency=1), start, jax.random.PRNGKey(0))
+    assert _rollout(perturbed.step, late, actions) == _rollout(env.step, base, [0.0, *actions[:4]])
     heavy, _ = perturbed.reset_in(_condition(perturbed, mass=2.0, max_torque=1.0), start, jax.random.PRNGKey(0))
     (*obs, _), = _rollout(perturbed.step, heavy, [1.5])
     theta, thetadot = float(start[0]), float(start[1])
