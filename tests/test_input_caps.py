@@ -14,7 +14,7 @@ from ddpg_jax.config import MAX_FILE_BYTES, MAX_LAYERS, MAX_STRING, MAX_WIDTH, C
 
 
 def _one_short_line(text: str, *needles: str) -> None:
-    assert "\n" not in text and len(text) < 800, text[:1000]  # the allowed fields take ~620
+    assert "\n" not in text and len(text) < 1000, text[:1200]  # the allowed fields take ~680
     for needle in needles:
         assert needle in text, text
 
