@@ -29,6 +29,7 @@ from ddpg_jax.config_text import (  # noqa: F401 (the caps are importable from h
     show,
     toml_value,
 )
+from ddpg_jax.env_params import MAX_LATENCY, parse_ranges
 from ddpg_jax.pixel_format import pixels_id
 from ddpg_jax.replay_settings import FLOAT32_MAX, check_n_step, check_per
 
@@ -41,6 +42,7 @@ INT32_MAX = 2**31 - 1
 UINT32_MAX = 2**32 - 1
 SEED_FIELDS = ("seed", "eval_seed")
 MAX_EVAL_EPISODES = 10_000
+OPTIONAL_STRINGS = ("randomize",)  # string fields that may be empty (off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +150,14 @@ class Config:
     bc_steps: int = 0
     """Decay bc_weight linearly to 0 over this many updates (0: constant)."""
 
+    # Training for robustness (on-device loop only; ddpg_jax/envs/perturbed.py).
+    randomize: str = ""
+    """Domain randomization: each episode draws these physical parameters uniformly, NAME=LOW:HIGH[,...], e.g. mass=0.7:1.3,length=0.8:1.2 (Pendulum-v1: mass, length, gravity, max_torque; '': off)."""
+    train_obs_noise: float = 0.0
+    """σ of Gaussian noise on every observation during training (evaluations stay nominal; 0: off)."""
+    train_latency: int = 0
+    """During training the action is applied this many steps late (evaluations stay nominal; 0: off)."""
+
     def __post_init__(self) -> None:
         _check_sizes(self)
         _check_types(self)
@@ -193,6 +203,7 @@ class Config:
         _check_replay(self)
         _check_switches(self)
         _check_demos(self)
+        _check_robust_training(self)
 
     @property
     def gym_id(self) -> str:
@@ -307,7 +318,7 @@ def _check_types(cfg: Config) -> None:
             if not isinstance(value, str):
                 _fail(cfg, f.name, "a file name, or \"\" for none")
         elif isinstance(default, str):
-            if not isinstance(value, str) or not value:
+            if not isinstance(value, str) or not (value or f.name in OPTIONAL_STRINGS):
                 _fail(cfg, f.name, "a non-empty string")
         elif f.name == "hidden_sizes":
             if not isinstance(value, (tuple, list)) or not all(
@@ -339,6 +350,13 @@ def _check_demos(cfg: Config) -> None:
         _fail(cfg, "bc_weight", "0 without demos (give --demos FILE to clone its actions)")
     if cfg.demos and cfg.pixels:
         _fail(cfg, "demos", "\"\" with pixels (demo files hold flat observations)")
+
+
+def _check_robust_training(cfg: Config) -> None:
+    parse_ranges(cfg.randomize, cfg.env_id)
+    _non_negative(cfg, "train_obs_noise", "train_latency")
+    if cfg.train_latency > MAX_LATENCY:
+        _fail(cfg, "train_latency", f"an integer in [0, {MAX_LATENCY}]")
 
 
 def _positive(cfg: Config, *names: str) -> None:
