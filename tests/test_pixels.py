@@ -94,9 +94,11 @@ def _batch() -> Batch:
                  discount=jnp.full((4,), 0.99, jnp.float32))
 
 
-def test_pixels_are_refused_on_the_device():
-    with pytest.raises(ValueError, match="pixels=True is invalid for the on-device loop"):
-        check_env("Pendulum-v1", pixels=True)
+def test_pixels_on_the_device_only_where_drawn_in_jax():
+    check_env("Pendulum-v1", pixels=True)  # envs.pendulum_pixels_jax
+    with pytest.raises(ValueError, match="pixels=True is invalid for env_id='MountainCarContinuous-v0' "
+                       "on the on-device loop; allowed: pixels=true with env_id 'Pendulum-v1'"):
+        check_env("MountainCarContinuous-v0", pixels=True)
 
 
 @pytest.mark.slow

@@ -26,6 +26,7 @@ between this frame and Gymnasium's is measured in ``docs/environments.md``.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Callable
@@ -52,6 +53,10 @@ ARROW_MAX = int(SCALE * MAX_TORQUE / 2)  # the arrow's largest side, in pixels
 # centre: the window drawn, the rest of the surface stays white.
 WINDOW_LO = OFFSET - 132
 WINDOW = 264
+ROTATE_EPSILON = 1e-6  # pygame's Vector2 epsilon: rotations this close to a quarter turn are exact
+# π/2 split Cody-Waite style (as ``pendulum_jax``'s 2π), so θ - kπ/2 loses nothing in float32.
+_HALF_PI_HI = 1.5703125
+_HALF_PI_LO = math.pi / 2 - _HALF_PI_HI
 PRECISION_BITS = 32 - 8 - 2  # Pillow's fixed point for 8-bit resampling
 
 
@@ -101,6 +106,13 @@ def _resample(img, first, weights, axis):
     acc = jnp.einsum("yok,ok->yo" if axis == 1 else "okx,ok->ox", taken, w)
     acc = acc + (1 << (PRECISION_BITS - 1))
     return jnp.clip(acc >> PRECISION_BITS, 0, 255)
+
+
+def _resample_np(img, first, weights):
+    """``_resample``'s horizontal pass in NumPy (of a constant image, at build time)."""
+    idx = first[:, None] + np.arange(weights.shape[1])[None, :]
+    acc = np.einsum("yok,ok->yo", img[:, idx], weights.astype(np.int64)) + (1 << (PRECISION_BITS - 1))
+    return np.clip(acc >> PRECISION_BITS, 0, 255).astype(np.int32)
 
 
 def _pygame():
@@ -180,12 +192,26 @@ def _coverage_polygon(px, py, verts):
     e = nxt - verts  # [4, 2]
     area = jnp.sum(verts[:, 0] * nxt[:, 1] - nxt[:, 0] * verts[:, 1])
     orient = jnp.where(area >= 0, 1.0, -1.0)
-    cross = (e[:, 0, None, None] * (py[None] - verts[:, 1, None, None])
-             - e[:, 1, None, None] * (px[None] - verts[:, 0, None, None]))
     major = jnp.maximum(jnp.maximum(jnp.abs(e[:, 0]), jnp.abs(e[:, 1])), 1.0)
-    outside = -orient * cross / major[:, None, None]  # > 0 outside the edge
-    fringe = jnp.clip(1.0 - jnp.max(outside, axis=0), 0.0, 1.0)
+    # outside_i = -orient (e_x (y - v_y) - e_y (x - v_x)) / major, > 0 outside edge i
+    ax, ay = orient * e[:, 1] / major, -orient * e[:, 0] / major
+    c0 = -(ax * verts[:, 0] + ay * verts[:, 1])
+    outside = functools.reduce(jnp.maximum, [ax[i] * px + ay[i] * py + c0[i] for i in range(4)])
+    fringe = jnp.clip(1.0 - outside, 0.0, 1.0)
     return jnp.maximum(fringe, _filled_rows(py, px, verts))
+
+
+def _rotation(theta):
+    """``(cos, sin)`` of ``θ + π/2`` as pygame's ``Vector2.rotate_rad`` takes them: exact
+    within its epsilon of a quarter turn; else ``-sin θ`` and ``cos θ`` (no rounding of
+    ``θ + π/2`` in float32)."""
+    k = jnp.round(theta / (math.pi / 2))
+    rest = (theta - k * _HALF_PI_HI) - k * _HALF_PI_LO
+    quarter = (k.astype(jnp.int32) + 1) % 4
+    snap_c = jnp.asarray([1.0, 0.0, -1.0, 0.0], jnp.float32)[quarter]
+    snap_s = jnp.asarray([0.0, 1.0, 0.0, -1.0], jnp.float32)[quarter]
+    snap = jnp.abs(rest) < ROTATE_EPSILON
+    return jnp.where(snap, snap_c, -jnp.sin(theta)), jnp.where(snap, snap_s, jnp.cos(theta))
 
 
 def _stamp(stamp, cx, cy):
@@ -217,9 +243,12 @@ def make_renderer(size: int = SIZE) -> Renderer:
     local = jnp.asarray([(0.0, -ROD_WIDTH / 2), (0.0, ROD_WIDTH / 2),
                          (ROD_LENGTH, ROD_WIDTH / 2), (ROD_LENGTH, -ROD_WIDTH / 2)], jnp.float32)
 
-    def render_full(theta, u, arrow):
-        angle = jnp.asarray(theta, jnp.float32) + jnp.float32(math.pi / 2)
-        c, s = jnp.cos(angle), jnp.sin(angle)
+    white_side = jnp.full((WINDOW, WINDOW_LO), 255, jnp.int32)
+    white_rows = jnp.asarray(_resample_np(np.full((SCREEN, SCREEN), 255, np.int64), first, weights))
+
+    def window(theta, u, arrow):
+        """``[WINDOW, WINDOW]`` int32: the grayscale levels of the surface's window."""
+        c, s = _rotation(jnp.asarray(theta, jnp.float32))
         verts = jnp.floor(jnp.stack([local[:, 0] * c - local[:, 1] * s,
                                      local[:, 0] * s + local[:, 1] * c], -1) + OFFSET)
         end = jnp.floor(jnp.stack([ROD_LENGTH * c, ROD_LENGTH * s]) + OFFSET)
@@ -234,13 +263,20 @@ def make_renderer(size: int = SIZE) -> Renderer:
                                              (corner, corner))
         level = level + ((-level * alpha) >> 8)
         level = jnp.round(level * (1.0 - axle)).astype(jnp.int32)
+        return jnp.flip(level, axis=0)  # the window, upside down as the surface is
+
+    def render_full(theta, u, arrow):
         surface = jnp.full((SCREEN, SCREEN), 255, jnp.int32)
-        surface = jax.lax.dynamic_update_slice(surface, level, (WINDOW_LO, WINDOW_LO))
-        return jnp.flip(surface, axis=0).astype(jnp.uint8)
+        surface = jax.lax.dynamic_update_slice(surface, window(theta, u, arrow), (WINDOW_LO, WINDOW_LO))
+        return surface.astype(jnp.uint8)
 
     def render(theta, u, arrow):
-        full = render_full(theta, u, arrow).astype(jnp.int32)
-        rows = _resample(full, first, weights, axis=1)  # Pillow: horizontal pass first
+        # Only the window's rows differ from white's after the horizontal pass; the
+        # barrier keeps XLA from drawing the window again for each tap of the resize.
+        drawn = jax.lax.optimization_barrier(window(theta, u, arrow))
+        strip = jnp.concatenate([white_side, drawn, white_side], axis=1)  # [WINDOW, SCREEN]
+        rows = jax.lax.dynamic_update_slice(white_rows, _resample(strip, first, weights, axis=1),
+                                            (WINDOW_LO, 0))
         return _resample(rows, first, weights, axis=0).astype(jnp.uint8)
 
     return Renderer(render, render_full)

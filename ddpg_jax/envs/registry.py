@@ -17,10 +17,13 @@ from ddpg_jax.envs.jax_env import JaxEnv, StepMetric
 from ddpg_jax.envs.mountain_car_jax import make_mountain_car_env
 from ddpg_jax.envs.pendulum_jax import EXTRA_METRICS as PENDULUM_METRICS
 from ddpg_jax.envs.pendulum_jax import make_pendulum_env
+from ddpg_jax.envs.pendulum_pixels_jax import ENV_ID as PENDULUM_PIXELS_ID
+from ddpg_jax.envs.pendulum_pixels_jax import make_pendulum_pixels_env
 
 JAX_ENVS: dict[str, Callable[[Any], JaxEnv]] = {
     "Pendulum-v1": make_pendulum_env,
     "MountainCarContinuous-v0": make_mountain_car_env,
+    PENDULUM_PIXELS_ID: make_pendulum_pixels_env,  # --pixels (envs.pixels_id) of Pendulum-v1
 }
 _METRICS: dict[str, dict[str, StepMetric]] = {"Pendulum-v1": PENDULUM_METRICS}
 

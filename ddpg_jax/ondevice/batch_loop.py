@@ -265,7 +265,7 @@ class BatchLoop:
             config, run_dir, c = self.configs[i], self.run_dirs[i], self.counters[i]
             params = _row(self.runner.ts.agent.policy_of(host.train.agent), i)
             final = {"step": config.total_steps,
-                     **evaluate(lambda o, p=params: act(p, o), config.env_id, config.eval_episodes,
+                     **evaluate(lambda o, p=params: act(p, o), config.gym_id, config.eval_episodes,
                                 config.eval_seed)}
             final = write_outputs(run_dir, final, c.evals, {
                 "runs_in_call": runs, "compile_seconds": timing["compile_seconds"],

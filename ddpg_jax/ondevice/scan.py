@@ -35,6 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ddpg_jax.config import Config
 from ddpg_jax.envs import JAX_ENVS, JaxEnv, make_jax_env
+from ddpg_jax.pixel_format import base_id, pixels_id
 from ddpg_jax.train_step import EnvTransition, TrainState, TrainStep, train_step_for
 
 ENV_KEY_STREAM = 1  # the environment's key is fold_in(PRNGKey(seed), ENV_KEY_STREAM)
@@ -106,11 +107,13 @@ class Runner(NamedTuple):
 
 
 def check_env(env_id: str, pixels: bool = False) -> None:
-    """Raises ``ValueError`` unless ``env_id`` has a JAX environment (of state
-    observations: the JAX environments do not render)."""
-    if pixels:
-        raise ValueError("pixels=True is invalid for the on-device loop; allowed: false "
-                         "(its JAX environments do not render; pixels train with the host loop)")
+    """Raises ``ValueError`` unless ``env_id`` (with ``pixels``: its ``envs.pixels_id``)
+    has a JAX environment."""
+    if pixels and pixels_id(env_id) not in JAX_ENVS:
+        drawn = [base_id(i) for i in JAX_ENVS if base_id(i) is not None]
+        raise ValueError(f"pixels=True is invalid for env_id={env_id!r} on the on-device loop; "
+                         f"allowed: pixels=true with env_id {', '.join(map(repr, drawn))} (the "
+                         "environments drawn in JAX), or without --on-device (the host loop)")
     if env_id not in JAX_ENVS:
         make_jax_env(env_id)  # raises, naming the ids that have one
 
@@ -173,11 +176,11 @@ def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.floa
       dtype: as above.
 
     Raises:
-      ValueError: ``config.env_id`` has no JAX environment, or ``config.pixels``.
+      ValueError: ``config.gym_id`` has no JAX environment.
     """
     if env is None:
         check_env(config.env_id, config.pixels)
-        env = make_jax_env(config.env_id, dtype)
+        env = make_jax_env(config.gym_id, dtype)
     spec = env.spec
     ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype)
     scale = _scaler(spec, dtype)
