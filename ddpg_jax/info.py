@@ -30,11 +30,12 @@ def versions() -> dict[str, str | None]:
 def environments() -> dict[str, list[str]]:
     """Loop -> the environments it runs: the host loop runs any Gymnasium id that
     ``envs.make_env`` accepts, the device loop the ids with a JAX environment
-    (``envs.JAX_ENVS``)."""
+    (``envs.JAX_ENVS``; a pixel id as its base id with ``--pixels``)."""
     from ddpg_jax.envs import JAX_ENVS
+    from ddpg_jax.pixel_format import base_id
 
     return {"host loop": ["any Gymnasium id with a flat Box action and observation space"],
-            "device loop": list(JAX_ENVS)}
+            "device loop": [i if base_id(i) is None else f"{base_id(i)} --pixels" for i in JAX_ENVS]}
 
 
 def collect() -> dict[str, Any]:

@@ -1,6 +1,6 @@
 """Pendulum drawn in JAX against Gymnasium's ``render()`` and the host pixel path: the
 resize against Pillow bit for bit, frames over random states (the bounds are what was
-measured, docs/environments.md), the environment in lockstep with ``PixelFrames``, and
+measured, docs/many-seeds.md), the environment in lockstep with ``PixelFrames``, and
 jit == vmap bitwise.
 
 Covers: ddpg_jax/envs/pendulum_render_jax.py
@@ -115,3 +115,9 @@ def test_jit_equals_vmap_bitwise():
         for got, want in zip(jax.tree.leaves(one_step(state, actions[i])),
                              jax.tree.leaves(many), strict=True):
             np.testing.assert_array_equal(got, want[i])
+
+
+def test_info_lists_pixel_pendulum_on_the_device_loop():
+    from ddpg_jax.info import environments
+
+    assert "Pendulum-v1 --pixels" in environments()["device loop"]

@@ -138,7 +138,8 @@ def _device_runs(args: argparse.Namespace, changes: dict[str, Any]) -> tuple[lis
     base = base.replace(**fixed, **{n: v[0] for n, v in values.items()})
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
     configs, names = combinations(base, seeds, values)
-    return configs, names, args.run_dir or Path("runs") / f"ondevice-{base.env_id}"
+    pixels = "-pixels" if base.pixels else ""
+    return configs, names, args.run_dir or Path("runs") / f"ondevice-{base.env_id}{pixels}"
 
 
 def _train_on_device(args: argparse.Namespace, changes: dict[str, Any]) -> int:

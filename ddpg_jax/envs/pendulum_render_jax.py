@@ -21,7 +21,7 @@ antialiased lines and circles measure it (along the line's minor axis; radially)
 the fringe matches Wu's lines up to their 8-bit weights. Colours are mixed in grayscale.
 The arrow's alpha for every size is taken once from pygame itself (``arrow_table``), so
 it is pygame's ``smoothscale``; its blend is pygame's ``d + ((-d·a) >> 8)``. What is left
-between this frame and Gymnasium's is measured in ``docs/environments.md``.
+between this frame and Gymnasium's is measured in ``docs/many-seeds.md`` (pixels).
 """
 
 from __future__ import annotations
