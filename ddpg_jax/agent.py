@@ -42,6 +42,7 @@ from ddpg_jax.hyperparams import Hyperparams, hyperparams_of
 from ddpg_jax.networks import Encoder, Ensemble, Networks, make_networks
 from ddpg_jax.optim import optimizer as make_optimizer
 from ddpg_jax.pixel_format import FRAMES, SIZE
+from ddpg_jax.random_shift import random_shift
 from ddpg_jax.replay.base import Batch
 from ddpg_jax.schedules import linear_decay
 
@@ -154,6 +155,11 @@ def _copy(tree: Any) -> Any:
     return jax.tree.map(jnp.copy, tree)
 
 
+# DrQ's shift draws from fold_in(update key, SHIFT_KEY_STREAM), so turning it on leaves
+# every other draw of the update as it was.
+SHIFT_KEY_STREAM = 7
+
+
 def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Agent:
     """Builds the DDPG functions for one observation and action size.
 
@@ -178,6 +184,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
     lr_decay, lr_final = config.lr_decay_steps, config.lr_final_fraction
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
+    shift = config.pixel_shift
 
     def optimizer(learning_rate) -> optax.GradientTransformation:
         # Adam with bias corrections that stay accurate in float32 (see optim.py). The
@@ -334,6 +341,10 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
           delay, ``actor_loss`` is the actor's loss on the batch in every update, stepped
           or not.
         """
+        if shift:  # DrQ: obs and next_obs shifted independently; the other keys stay as they were
+            obs_key, next_key = jax.random.split(jax.random.fold_in(key, SHIFT_KEY_STREAM))
+            batch = batch._replace(obs=random_shift(obs_key, batch.obs, shift),
+                                   next_obs=random_shift(next_key, batch.next_obs, shift))
         keys = update_keys(key) if draws else UpdateKeys(None, (None, None), None)
         hyper = defaults if hyper is None else hyper
         if lr_decay:  # traced only when on: the default update is the same program

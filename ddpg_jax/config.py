@@ -50,7 +50,9 @@ class Config:
     env_id: str = "Pendulum-v1"
     """Gymnasium environment id (a continuous Box action space is required)."""
     pixels: bool = False
-    """Observe the environment through its rendered frames: 3 stacked grayscale 84x84 frames, a CNN encoder shared by actor and critic (host loop only)."""
+    """Observe the environment through its rendered frames: 3 stacked grayscale 84x84 frames, a CNN encoder shared by actor and critic (the device loop draws Pendulum-v1's in JAX)."""
+    pixel_shift: int = 0
+    """DrQ's random shift of the pixel observations in each update: pad this many pixels (edges replicated) and crop back at a random offset per sample; 0 is off (DrQ's is 4; needs pixels)."""
     seed: int = 0
     """Integer seed from which every key and the environment's RNG are derived."""
     total_steps: int = 20_000
@@ -319,6 +321,8 @@ def _check_switches(cfg: Config) -> None:
         _fail(cfg, "critic_dropout", "a number in [0, 1)")
     _non_negative(cfg, "weight_decay", "grad_clip_norm", "target_policy_noise")
     _positive(cfg, "target_noise_clip", "policy_delay")
+    if not 0 <= cfg.pixel_shift <= 16 or (cfg.pixel_shift and not cfg.pixels):
+        _fail(cfg, "pixel_shift", "an integer in [0, 16], above 0 only with pixels=true")
 
 
 def _positive(cfg: Config, *names: str) -> None:

@@ -29,7 +29,7 @@ FLOORS: dict[str, float] = {
     "config": 1, "networks": 1, "optim": 1, "noise": 1, "replay": 1, "envs": 1, "stats": 1,
     "runlog": 1, "errors": 1,
     "hyperparams": 1, "atomic": 1, "tracking": 1, "compile_cache": 1, "seed_ranges": 1,
-    "schedules": 1,  # placed
+    "schedules": 1, "random_shift": 1,  # placed
     # 2
     "agent": 2, "checkpoint": 2, "plotting": 2, "console": 2,
     "resources": 2, "info": 2,  # placed
