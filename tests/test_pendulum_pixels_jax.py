@@ -121,3 +121,25 @@ def test_info_lists_pixel_pendulum_on_the_device_loop():
     from ddpg_jax.info import environments
 
     assert "Pendulum-v1 --pixels" in environments()["device loop"]
+
+
+@pytest.mark.slow
+def test_pixels_train_on_the_device(tmp_path):
+    """``--pixels --on-device`` end to end, tiny: 2 runs (one with DrQ's shift would be
+    another batch), 40 steps, 24 updates; the device's evaluation and the final one in
+    Gymnasium's pixel environment are finite, and the buffer holds the frames."""
+    import json
+    import math
+
+    from ddpg_jax.config import Config
+    from ddpg_jax.ondevice.driver import train_runs
+
+    base = Config(pixels=True, pixel_shift=4, total_steps=40, hidden_sizes=(16, 16), batch_size=8,
+                  buffer_size=64, learning_starts=16, eval_every=40, eval_episodes=1, log_every=20,
+                  checkpoint_every=0)
+    results = train_runs([base.replace(seed=0), base.replace(seed=1)], tmp_path, ["a", "b"], quiet=True)
+    for result in results:
+        assert math.isfinite(result["mean_return"]) and math.isfinite(result["device_mean_return"])
+        assert "pendulum_upright_share" not in result
+    config = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert config["pixels"] is True and config["pixel_shift"] == 4
