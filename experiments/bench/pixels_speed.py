@@ -3,7 +3,7 @@ Gymnasium's pygame ``render()``) against ``--pixels --on-device`` (the frame dra
 inside the scan), on the same config, side by side in interleaved rounds.
 
 Usage:
-    python experiments/bench/pixels_speed.py [--rounds 2] [--steps 60] [--out FILE.json]
+    python experiments/bench/pixels_speed.py [--rounds 2] [--steps 60] [--env-only] [--out FILE.json]
 
 The config is ``experiments/envs/pendulum_pixels.toml`` shortened (buffer 2 000, no
 evaluations or checkpoints). Each round times, in turn: the host loop training
@@ -12,7 +12,8 @@ its rate after the first compiling step), the device loop training 1 run and 4 v
 runs (one compiled ``advance`` of ``--steps`` steps, timed after ``learning_starts``, so
 every step updates), and the environment step's own cost under a random policy: the
 host's ``PixelFrames.step`` and the JAX environment's step in a ``lax.scan`` (1 and 4
-environments). The table reports medians over rounds; the ratio is device over host.
+environments). ``--env-only`` times the environment rows alone (no CNN to compile). The
+table reports medians over rounds; the ratio is device over host.
 """
 
 from __future__ import annotations
@@ -130,11 +131,12 @@ def device_envs(steps: int):
 
 
 def table(medians: dict[str, float]) -> str:
-    host_t, host_e = medians["host_train"], medians["host_env"]
-    rows = [("training, 1 run", host_t, medians["device_train_1"]),
-            ("training, 4 runs (aggregate)", host_t, medians["device_train_4"]),
-            ("environment alone, 1 env (random policy)", host_e, medians["device_env_1"]),
+    host_e = medians["host_env"]
+    rows = [("environment alone, 1 env (random policy)", host_e, medians["device_env_1"]),
             ("environment alone, 4 envs (aggregate)", host_e, medians["device_env_4"])]
+    if "host_train" in medians:
+        rows = [("training, 1 run", medians["host_train"], medians["device_train_1"]),
+                ("training, 4 runs (aggregate)", medians["host_train"], medians["device_train_4"])] + rows
     lines = ["| what | host pixel path (env steps/s) | --pixels --on-device (env steps/s) | ratio |",
              "|---|---:|---:|---:|"]
     lines += [f"| {name} | {h:.1f} | {d:.1f} | {d / h:.1f}x |" for name, h, d in rows]
@@ -145,15 +147,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--env-only", action="store_true")
     parser.add_argument("--out", type=Path, default=ROOT / "experiments/bench/results/pixels_speed.json")
     args = parser.parse_args()
     cfg = config(args.steps)
     t0 = time.perf_counter()
-    timers = {**device_trainers(cfg, args.steps), **device_envs(4 * args.steps)}
+    timers = {} if args.env_only else device_trainers(cfg, args.steps)
+    timers.update(device_envs(4 * args.steps))
     compile_s = time.perf_counter() - t0
     rounds = []
     for r in range(args.rounds):
-        got = {"host_train": host_train(cfg), "host_env": host_env(args.steps)}
+        got = {} if args.env_only else {"host_train": host_train(cfg)}
+        got["host_env"] = host_env(args.steps)
         got.update({name: fn() for name, fn in timers.items()})
         rounds.append(got)
         print(f"round {r}: " + ", ".join(f"{k} {v:.1f}" for k, v in got.items()), file=sys.stderr)
@@ -161,7 +166,9 @@ def main() -> None:
     result = {"config": {k: v for k, v in cfg.to_dict().items()
                          if k in ("pixels", "batch_size", "buffer_size", "hidden_sizes", "learning_starts")},
               "steps_per_call": args.steps, "rounds": rounds, "medians": medians,
-              "ratio_train_1": medians["device_train_1"] / medians["host_train"],
+              "ratio_train_1": (medians["device_train_1"] / medians["host_train"]
+                                if "host_train" in medians else None),
+              "ratio_env_1": medians["device_env_1"] / medians["host_env"],
               "goal_ratio": GOAL, "setup_and_compile_s": compile_s,
               "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                           "load_average": os.getloadavg()}}
