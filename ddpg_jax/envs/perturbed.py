@@ -155,6 +155,11 @@ def training_env(env_id: str, randomize: str = "", obs_noise: float = 0.0, laten
 
 
 def config_training_env(config: Any, dtype: Any = jnp.float32) -> JaxEnv:
-    """``training_env`` of a ``Config``'s fields."""
+    """``training_env`` of a ``Config``'s fields (a pixel run's own environment: ``Config``
+    refuses randomize and train_* with pixels)."""
+    if config.pixels:
+        from ddpg_jax.envs.registry import make_jax_env
+
+        return make_jax_env(config.gym_id, dtype)
     return training_env(config.env_id, config.randomize, config.train_obs_noise,
                         config.train_latency, dtype)
