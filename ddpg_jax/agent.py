@@ -18,7 +18,9 @@ passes vmapped over it, as rejax's),
 ``target_policy_noise`` (``μ'(s')`` smoothed by clipped Gaussian noise) and
 ``policy_delay`` (the actor's step and the soft target updates on every d-th update
 only); ``critic_dropout`` and ``critic_layer_norm`` change the critic (networks.py),
-``weight_decay`` and ``grad_clip_norm`` the optimizer (optim.py). ``batch_norm`` adds
+``weight_decay`` and ``grad_clip_norm`` the optimizer (optim.py), and
+``actor_preact_penalty`` adds ``w · mean(z²)`` of the actor's pre-tanh output ``z`` to
+its loss (keeping the tanh out of saturation). ``batch_norm`` adds
 Lillicrap et al.'s batch norms: every pass of an update normalises with the batch's
 statistics, the critic's and actor's steps keep the running ones they produce
 (``AgentState.batch_stats``; the targets' follow by Polyak averaging), and acting and
@@ -178,6 +180,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     sigma, noise_clip = config.target_policy_noise, config.target_noise_clip
     lr_decay, lr_final = config.lr_decay_steps, config.lr_final_fraction
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
+    preact_penalty = config.actor_preact_penalty
 
     def optimizer(learning_rate) -> optax.GradientTransformation:
         # Adam with bias corrections that stay accurate in float32 (see optim.py). The
@@ -251,9 +254,13 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         # Both networks in batch statistics, as in the updates; the critic's are not kept.
         # Differentiated in actor_params only: the encoder does not learn from the actor.
         x = encode(critic_params, obs)
-        action, actor_stats = nets.actor_batch(actor_params, x, actor_stats)
-        q, _ = nets.critic_batch(critic_params, x, action, critic_stats, dropout_key)
-        return -jnp.mean(q), actor_stats
+        if not preact_penalty:  # the plain loss traces the plain DDPG ops
+            action, actor_stats = nets.actor_batch(actor_params, x, actor_stats)
+            q, _ = nets.critic_batch(critic_params, x, action, critic_stats, dropout_key)
+            return -jnp.mean(q), actor_stats
+        preact, actor_stats = nets.actor_preact_batch(actor_params, x, actor_stats)
+        q, _ = nets.critic_batch(critic_params, x, jnp.tanh(preact), critic_stats, dropout_key)
+        return -jnp.mean(q) + preact_penalty * jnp.mean(jnp.square(preact)), actor_stats
 
     def td_target(state: AgentState, batch: Batch, keys: UpdateKeys) -> jax.Array:
         """``y = r + discount · Q'(s', μ'(s'))``; TD3's switches smooth ``μ'(s')`` and take
@@ -332,7 +339,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
           ``(new_state, UpdateInfo)``; with twin critics ``critic_loss`` is the mean of
           both critics' losses, and ``q_mean``, ``td_error`` are critic 1's. Under a policy
           delay, ``actor_loss`` is the actor's loss on the batch in every update, stepped
-          or not.
+          or not; with ``actor_preact_penalty`` it includes the penalty.
         """
         keys = update_keys(key) if draws else UpdateKeys(None, (None, None), None)
         hyper = defaults if hyper is None else hyper

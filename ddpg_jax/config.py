@@ -139,6 +139,8 @@ class Config:
     """The smoothing noise is clipped to [-c, c] before it is added (and the action to [-1, 1] after)."""
     policy_delay: int = 1
     """TD3's delayed policy updates: the actor and both targets update on every d-th critic update (1: every update)."""
+    actor_preact_penalty: float = 0.0
+    """Weight w of a penalty w * mean(z^2) on the actor's pre-tanh output z, added to its loss, to keep the tanh out of saturation (0: off)."""
 
     def __post_init__(self) -> None:
         _check_sizes(self)
@@ -317,7 +319,7 @@ def _check_replay(cfg: Config) -> None:
 def _check_switches(cfg: Config) -> None:
     if not 0.0 <= cfg.critic_dropout < 1.0:
         _fail(cfg, "critic_dropout", "a number in [0, 1)")
-    _non_negative(cfg, "weight_decay", "grad_clip_norm", "target_policy_noise")
+    _non_negative(cfg, "weight_decay", "grad_clip_norm", "target_policy_noise", "actor_preact_penalty")
     _positive(cfg, "target_noise_clip", "policy_delay")
 
 

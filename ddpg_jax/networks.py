@@ -133,6 +133,9 @@ class Networks(NamedTuple):
       stats_init: ``(dtype) -> (actor_stats, critic_stats)``, the initial running
         statistics (mean 0, variance 1; None for a network without batch norms).
       actor_batch: ``(params, obs: [B, obs_dim], stats) -> (action, stats)``.
+      actor_preact_batch: ``actor_batch`` before the tanh: ``(params, obs: [B, obs_dim],
+        stats) -> (preact: [B, act_dim], stats)``, with ``action = tanh(preact)`` (the
+        actor's pre-activation penalty reads it).
       critic_batch: ``(params, obs: [B, obs_dim], act, stats, dropout_key=None) -> (q, stats)``.
       encode: with an encoder, ``(encoder_params, obs: [..., obs_dim]) -> x: [..., features]``;
         the critic's parameters then hold it (``critic_params["encoder"]``), and every other
@@ -147,6 +150,7 @@ class Networks(NamedTuple):
     actor_batch: Any = None
     critic_batch: Any = None
     encode: Any = None
+    actor_preact_batch: Any = None
 
 
 class Ensemble(NamedTuple):
@@ -238,11 +242,17 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
         return (cast(actor_mlp.init(key, jnp.zeros((1, in_dim), dtype))["batch_stats"]),
                 cast(critic_mlp.init(key, jnp.zeros((1, in_dim + act_dim), dtype))["batch_stats"]))
 
+    def actor_preact_batch(params, obs, stats):
+        if stats is None:
+            return actor_mlp.apply(variables(params, None), obs), None
+        out, new = actor_mlp.apply(variables(params, stats), obs, None, True, mutable=["batch_stats"])
+        return out, new["batch_stats"]
+
     def actor_batch(params, obs, stats):
         if stats is None:
             return actor(params, obs), None
-        out, new = actor_mlp.apply(variables(params, stats), obs, None, True, mutable=["batch_stats"])
-        return jnp.tanh(out), new["batch_stats"]
+        out, new = actor_preact_batch(params, obs, stats)
+        return jnp.tanh(out), new
 
     def critic_batch(params, obs, act, stats, dropout_key=None):
         if stats is None:
@@ -252,4 +262,4 @@ def make_networks(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], *,
         return q[..., 0], new["batch_stats"]
 
     return Networks(actor_init, actor, critic_init, critic, stats_init, actor_batch, critic_batch,
-                    encode if encoder is not None else None)
+                    encode if encoder is not None else None, actor_preact_batch)

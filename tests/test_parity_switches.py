@@ -44,6 +44,18 @@ def test_100_updates_float64(config):
         assert "critic.ln1.scale" in {r.name for r in report.rows}
 
 
+PREACT = Config(hidden_sizes=(64, 64), bootstrap_on_truncation=False, actor_preact_penalty=1.0)
+
+
+@pytest.mark.parametrize("config", [PREACT, PREACT.replace(policy_delay=2)], ids=["every-update", "delayed"])
+@pytest.mark.slow
+def test_actor_preact_penalty_updates_float64(config):
+    """The actor's pre-tanh penalty in both implementations: its loss (stepped and, under a
+    delay, held) and the actor it trains agree over 10 updates."""
+    report = parity.compare_updates(config, steps=10, dtype="float64")
+    assert report.ok and report.worst(1) <= 1e-12 and report.worst(10) <= 1e-10, parity.format_updates(report)
+
+
 @pytest.mark.slow
 def test_training_run_float64_td3():
     """1 000 Pendulum steps with TD3's three changes: the smoothing draws of every update

@@ -50,6 +50,7 @@ def _same(a, b) -> bool:
     ("target_policy_noise", -0.2, ">= 0"),
     ("target_noise_clip", 0.0, "> 0"),
     ("policy_delay", 0, "> 0"),
+    ("actor_preact_penalty", -0.1, ">= 0"),
     ("twin_critics", 1, "true or false"),
     ("critic_layer_norm", "yes", "true or false"),
     ("batch_norm", 0, "true or false"),
@@ -179,6 +180,46 @@ def test_policy_delay_steps_actor_and_targets_every_dth_update():
     for part in ("actor_params", "actor_target", "critic_target"):
         assert not _same(getattr(two, part), getattr(one, part)), part
     assert int(two.step) == 2
+
+
+def test_actor_preact_penalty_adds_w_mean_square_of_the_pre_tanh_output():
+    """The actor's loss is ``-mean Q(s, tanh z) + w · mean(z²)`` through the updated critic;
+    the critic's step is the plain one."""
+    w = 0.5
+    _, agent, state = _agent(actor_preact_penalty=w)
+    _, plain_agent, _ = _agent()
+    batch, nets = _batch(), agent.networks
+    new, info = jax.jit(agent.update)(KEY, state, batch)
+    plain, plain_info = jax.jit(plain_agent.update)(KEY, state, batch)
+    assert _same(new.critic_params, plain.critic_params)
+    assert not _same(new.actor_params, plain.actor_params)
+    z, _ = nets.actor_preact_batch(state.actor_params, batch.obs, None)
+    np.testing.assert_allclose(jnp.tanh(z), nets.actor(state.actor_params, batch.obs), rtol=1e-6)
+    q = nets.critic(new.critic_params, batch.obs, jnp.tanh(z))
+    penalty = w * float(jnp.mean(jnp.square(z)))
+    assert penalty > 1e-3
+    np.testing.assert_allclose(info.actor_loss, -jnp.mean(q) + penalty, rtol=1e-5)
+    np.testing.assert_allclose(info.actor_loss - plain_info.actor_loss, penalty, rtol=1e-4)
+
+
+def test_actor_preact_penalty_pulls_a_saturated_actor_back():
+    """An actor whose tanh is saturated (|z| > 3 on every input): ten updates with the
+    penalty shrink its pre-activations, ten without do not, at the same learning rate."""
+    batch = _batch()
+
+    def mean_square_after(penalty):
+        _, agent, state = _agent(actor_preact_penalty=penalty, actor_lr=1e-2)
+        fc3 = state.actor_params["fc3"]
+        state = state._replace(actor_params={**state.actor_params, "fc3": {
+            "kernel": 0.0 * fc3["kernel"], "bias": jnp.full_like(fc3["bias"], 4.0)}})
+        update = jax.jit(agent.update)
+        for _ in range(10):
+            state, _ = update(KEY, state, batch)
+        z, _ = agent.networks.actor_preact_batch(state.actor_params, batch.obs, None)
+        return float(jnp.mean(jnp.square(z)))
+
+    with_penalty, without = mean_square_after(1.0), mean_square_after(0.0)
+    assert with_penalty < 0.9 * 16.0 and with_penalty < 0.9 * without, (with_penalty, without)
 
 
 def test_critic_dropout_only_with_a_key():

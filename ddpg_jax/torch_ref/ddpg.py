@@ -17,7 +17,8 @@ own; the target is ``min(Q1', Q2')``), target policy smoothing
 (``update`` takes the standard normal under it, so a parity check can hand in JAX's),
 and the policy delay; the critic's layer norm; weight decay (``optim.AdamW``); gradient
 clipping by global norm (written out as optax's ``clip_by_global_norm``, which, unlike
-``clip_grad_norm_``, adds no 1e-6 to the norm). Critic dropout, batch norm and pixels are not here.
+``clip_grad_norm_``, adds no 1e-6 to the norm); the actor's pre-tanh penalty
+(``w · mean(z²)`` added to the actor's loss). Critic dropout, batch norm and pixels are not here.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ class DDPG:
         self.target_policy_noise = config.target_policy_noise
         self.target_noise_clip = config.target_noise_clip
         self.policy_delay = config.policy_delay
+        self.actor_preact_penalty = config.actor_preact_penalty
         self.learning_rates = {"actor": config.actor_lr, "critic": config.critic_lr}
         self.lr_decay_steps = config.lr_decay_steps
         self.lr_final_fraction = config.lr_final_fraction
@@ -180,14 +182,14 @@ class DDPG:
         current_q = steps[0][1]  # critic 1's
 
         if (self.updates + 1) % self.policy_delay == 0:  # TD3's `total_it % policy_freq == 0`
-            actor_loss = -self.critic(batch.state, self.actor(batch.state)).mean()
+            actor_loss = self._actor_loss(batch.state)
             self._step(self.actor_optimizer, self.actor, actor_loss)
             for critic, critic_target in zip(self.critics, self.critic_targets, strict=True):
                 _soft_update(critic, critic_target, self.tau)
             _soft_update(self.actor, self.actor_target, self.tau)
         else:
             with torch.no_grad():
-                actor_loss = -self.critic(batch.state, self.actor(batch.state)).mean()
+                actor_loss = self._actor_loss(batch.state)
         self.updates += 1
         return {
             "critic_loss": critic_loss,
@@ -196,6 +198,15 @@ class DDPG:
             "target_q": target_q,
             "td_error": target_q - current_q,
         }
+
+    def _actor_loss(self, state: torch.Tensor) -> torch.Tensor:
+        """``-Q(s, μ(s)).mean()``, plus ``w · mean(z²)`` of the pre-tanh ``z`` where the
+        penalty is on."""
+        if not self.actor_preact_penalty:
+            return -self.critic(state, self.actor(state)).mean()
+        preact = self.actor.preact(state)
+        penalty = self.actor_preact_penalty * preact.pow(2).mean()
+        return -self.critic(state, torch.tanh(preact)).mean() + penalty
 
     def learn(self, indices: torch.Tensor,
               target_noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:

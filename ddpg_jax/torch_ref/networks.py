@@ -47,7 +47,11 @@ class Actor(nn.Module):
         _add_layers(self, [state_dim, *hidden_sizes, action_dim])
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(_mlp(self, state))
+        return torch.tanh(self.preact(state))
+
+    def preact(self, state: torch.Tensor) -> torch.Tensor:
+        """The output before the tanh, ``[B, action_dim]``."""
+        return _mlp(self, state)
 
 
 class Critic(nn.Module):
