@@ -242,3 +242,14 @@ def test_evaluate_run_is_the_library_call_behind_evaluate(run, capsys):
     with pytest.raises(ValueError, match=r"episodes=0 is invalid"):
         evaluate_run(run, episodes=0)
     assert _files(run) == before
+
+
+def test_actor_preact_penalty_is_a_checked_flag(tmp_path, capsys):
+    """``--actor-preact-penalty``: a negative weight is one line naming the field, and
+    nothing is written; a valid one reaches the config."""
+    assert main(["train", "--run-dir", str(tmp_path / "r"), "--actor-preact-penalty", "-0.5"]) == 2
+    line = _one_line(capsys, "train")
+    assert "actor_preact_penalty=-0.5 is invalid; allowed: a number >= 0" in line
+    assert not (tmp_path / "r").exists()
+    assert main(["train", "--print-config", "--actor-preact-penalty", "0.01"]) == 0
+    assert "actor_preact_penalty = 0.01\n" in capsys.readouterr().out
