@@ -288,6 +288,7 @@ def test_weight_decay_is_adamw():
 @pytest.mark.parametrize("changes", [
     dict(twin_critics=True, target_policy_noise=0.2, policy_delay=2),
     dict(critic_dropout=0.1, critic_layer_norm=True, weight_decay=1e-2, grad_clip_norm=1.0),
+    dict(actor_preact_penalty=0.1, batch_norm=True),
 ])
 @pytest.mark.slow
 def test_update_is_the_same_jit_and_vmap(changes):
