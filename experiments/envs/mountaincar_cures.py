@@ -142,8 +142,15 @@ def plot(rows: dict, path: Path) -> None:
             continue
         steps = curves[0]["eval_steps"][:n]
         mid, lo, hi = iqm_curve_band(np.array([c["eval_returns"][:n] for c in curves]))
-        ax.plot(steps, mid, color=f"C{i}", lw=2, label=f"{name} ({r['solved']}/{len(curves)} solved)")
+        state = "solved" if r["finished"] else f"at or above 90 at {r['steps_so_far']}, running"
+        ax.plot(steps, mid, color=f"C{i}", lw=2, label=f"{name} ({r['solved']}/{len(curves)} {state})")
         ax.fill_between(steps, lo, hi, color=f"C{i}", alpha=0.15)
+    host = HERE / "mountaincar" / "summary.json"  # the host loop's row, for comparison
+    if host.exists():
+        seeds = list(json.loads(host.read_text())["per_seed"].values())
+        curve = [iqm(c) for c in np.array([s["eval_returns"] for s in seeds]).T]
+        ax.plot(seeds[0]["eval_steps"], curve, color="black", ls=":", lw=1.5,
+                label=f"host loop, baseline ({len(seeds)} seeds, IQM)")
     ax.axhline(SOLVED, color="gray", ls="--", lw=0.8, label=f"solved ({SOLVED:g})")
     ax.set(xlabel="environment steps", ylabel="deterministic evaluation return (IQM, 95% CI)",
            title="MountainCarContinuous-v0, on-device loop, 8 seeds per row")
