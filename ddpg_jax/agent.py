@@ -18,7 +18,9 @@ passes vmapped over it, as rejax's),
 ``target_policy_noise`` (``μ'(s')`` smoothed by clipped Gaussian noise) and
 ``policy_delay`` (the actor's step and the soft target updates on every d-th update
 only); ``critic_dropout`` and ``critic_layer_norm`` change the critic (networks.py),
-``weight_decay`` and ``grad_clip_norm`` the optimizer (optim.py). ``batch_norm`` adds
+``weight_decay`` and ``grad_clip_norm`` the optimizer (optim.py), and
+``actor_preact_penalty`` adds ``w · mean(z²)`` of the actor's pre-tanh output ``z`` to
+its loss (keeping the tanh out of saturation). ``batch_norm`` adds
 Lillicrap et al.'s batch norms: every pass of an update normalises with the batch's
 statistics, the critic's and actor's steps keep the running ones they produce
 (``AgentState.batch_stats``; the targets' follow by Polyak averaging), and acting and
@@ -187,6 +189,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
     draws = bool(sigma or config.critic_dropout)  # the update splits its key only then
     bc_weight, bc_steps = config.bc_weight, config.bc_steps
     shift = config.pixel_shift
+    preact_penalty = config.actor_preact_penalty
 
     def optimizer(learning_rate) -> optax.GradientTransformation:
         # Adam with bias corrections that stay accurate in float32 (see optim.py). The
@@ -260,9 +263,15 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
         # Both networks in batch statistics, as in the updates; the critic's are not kept.
         # Differentiated in actor_params only: the encoder does not learn from the actor.
         x = encode(critic_params, obs)
-        action, actor_stats = nets.actor_batch(actor_params, x, actor_stats)
-        q, _ = nets.critic_batch(critic_params, x, action, critic_stats, dropout_key)
-        loss = -jnp.mean(q)
+        if not preact_penalty:  # the plain loss traces the plain DDPG ops
+            action, actor_stats = nets.actor_batch(actor_params, x, actor_stats)
+            q, _ = nets.critic_batch(critic_params, x, action, critic_stats, dropout_key)
+            loss = -jnp.mean(q)
+        else:
+            preact, actor_stats = nets.actor_preact_batch(actor_params, x, actor_stats)
+            action = jnp.tanh(preact)
+            q, _ = nets.critic_batch(critic_params, x, action, critic_stats, dropout_key)
+            loss = -jnp.mean(q) + preact_penalty * jnp.mean(jnp.square(preact))
         if bc is not None:
             loss = loss + bc.weight * bc_loss(action, bc)
         return loss, actor_stats
@@ -347,7 +356,7 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
           ``(new_state, UpdateInfo)``; with twin critics ``critic_loss`` is the mean of
           both critics' losses, and ``q_mean``, ``td_error`` are critic 1's. Under a policy
           delay, ``actor_loss`` is the actor's loss on the batch in every update, stepped
-          or not.
+          or not; with ``actor_preact_penalty`` it includes the penalty.
         """
         if shift:  # DrQ: obs and next_obs shifted independently; the other keys stay as they were
             obs_key, next_key = jax.random.split(jax.random.fold_in(key, SHIFT_KEY_STREAM))

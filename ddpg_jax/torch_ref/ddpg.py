@@ -17,7 +17,8 @@ own; the target is ``min(Q1', Q2')``), target policy smoothing
 (``update`` takes the standard normal under it, so a parity check can hand in JAX's),
 and the policy delay; the critic's layer norm; weight decay (``optim.AdamW``); gradient
 clipping by global norm (written out as optax's ``clip_by_global_norm``, which, unlike
-``clip_grad_norm_``, adds no 1e-6 to the norm). Critic dropout, batch norm and pixels are not here.
+``clip_grad_norm_``, adds no 1e-6 to the norm); the actor's pre-tanh penalty
+(``w · mean(z²)`` added to the actor's loss). Critic dropout, batch norm and pixels are not here.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ class DDPG:
         self.target_policy_noise = config.target_policy_noise
         self.target_noise_clip = config.target_noise_clip
         self.policy_delay = config.policy_delay
+        self.actor_preact_penalty = config.actor_preact_penalty
         self.learning_rates = {"actor": config.actor_lr, "critic": config.critic_lr}
         self.lr_decay_steps = config.lr_decay_steps
         self.lr_final_fraction = config.lr_final_fraction
@@ -154,9 +156,16 @@ class DDPG:
     def actor_loss(self, batch: Batch, demo_mask: torch.Tensor | None = None) -> torch.Tensor:
         """``-Q(s, μ(s)).mean()``; with ``bc_weight``, plus the behaviour-cloning term
         ``W_t · Σ m ||μ(s) - a||² / max(Σ m, 1)`` over the demo items ``m = demo_mask``,
-        ``W_t`` decayed linearly to 0 over ``bc_steps`` updates (0: constant)."""
-        action = self.actor(batch.state)
-        loss = -self.critic(batch.state, action).mean()
+        ``W_t`` decayed linearly to 0 over ``bc_steps`` updates (0: constant); with
+        ``actor_preact_penalty``, plus ``w · mean(z²)`` of the actor's pre-tanh ``z``."""
+        if not self.actor_preact_penalty:
+            action = self.actor(batch.state)
+            loss = -self.critic(batch.state, action).mean()
+        else:
+            preact = self.actor.preact(batch.state)
+            action = torch.tanh(preact)
+            loss = (-self.critic(batch.state, action).mean()
+                    + self.actor_preact_penalty * preact.pow(2).mean())
         if self.bc_weight:
             left = min(max(1.0 - self.updates / self.bc_steps, 0.0), 1.0) if self.bc_steps else 1.0
             mask = (torch.zeros(action.shape[0], dtype=self.dtype) if demo_mask is None
