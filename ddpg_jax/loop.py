@@ -73,6 +73,7 @@ def train(
     progress: bool | None = None,
     quiet: bool = False,
     track: str | None = None,
+    dtype: Any = jnp.float32,
 ) -> dict[str, Any]:
     """Trains DDPG on ``config.env_id`` and writes the run directory.
 
@@ -93,6 +94,8 @@ def train(
       quiet: print nothing (not even the per-evaluation lines).
       track: also mirror the records to a tracker (``"tensorboard"``: event files in
         ``run_dir/tensorboard``); the metrics files are the same either way.
+      dtype: the run's float dtype (float64 needs ``jax_enable_x64``; the vector loop's
+        parity tests use it).
 
     Returns:
       The final evaluation (as in ``eval.json``) plus ``steps_per_second``.
@@ -111,7 +114,7 @@ def train(
     try:
         check_resources(config, spec)
         run_dir = Path(run_dir or default_run_dir(config))
-        ts = train_step_for(config, spec.obs_dim, spec.act_dim)
+        ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype)
         with lock_run_dir(run_dir, create=not resume):  # held until the last file is written
             if resume:
                 start = _resume_point(run_dir, config, ts, spec, env)
@@ -138,11 +141,12 @@ def _resume_point(run_dir: Path, config: Config, ts: TrainStep, spec: EnvSpec, e
     return point
 
 
-def _advance(step_fn, state, obs: np.ndarray, action: np.ndarray, out: EnvStep):
-    """The one call into the train step: the transition ``(obs, action, out)`` and the
-    observation the next action is for, as float32 numpy arrays. Returns
+def _advance(step_fn, state, obs: np.ndarray, action: np.ndarray, out: EnvStep, dtype=np.float32):
+    """The one call into the train step: the transition ``(obs, action, out)`` in the
+    run's ``dtype`` and the observation the next action is for, as numpy arrays. Returns
     ``(state, next action, StepInfo)``."""
-    transition = host_transition(obs, action, out.reward, out.next_obs, out.terminated, out.truncated)
+    transition = host_transition(obs, action, out.reward, out.next_obs, out.terminated, out.truncated,
+                                 dtype)
     return step_fn(state, transition, np.asarray(out.policy_obs, np.float32))
 
 
@@ -164,6 +168,7 @@ class _Run:
             self.action, self.obs = jnp.asarray(start.tree["action"]), start.tree["obs"]
             self.c, self.last_saved = start.counters, start.path
         self.step_fn = jit_train_step(ts)
+        self.dtype = np.dtype(ts.agent.dtype)
         self.first_action = jax.jit(ts.first_action, donate_argnums=0)
         self.act = jax.jit(ts.agent.act)
         self.eval_seconds = 0.0
@@ -242,7 +247,8 @@ class _Run:
         c.ep_len += 1
         if out.done and not self.capturable:
             self.reset_rng = out.reset_rng
-        self.state, self.action, losses = _advance(self.step_fn, self.state, self.obs, a, out)
+        self.state, self.action, losses = _advance(self.step_fn, self.state, self.obs, a, out,
+                                                   self.dtype)
         if t == self.start_step + 1:  # the first call compiles; keep it out of the steady-state rate
             np.asarray(self.action)
             self.first_step_seconds = self.elapsed()

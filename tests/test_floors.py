@@ -40,6 +40,9 @@ FLOORS: dict[str, float] = {
     # 5
     "loop": 5, "ondevice": 5, "parity": 5, "export": 5,
     "run_evaluation": 5,  # placed: a run directory's evaluation, over run/ and evaluation
+    "vector_steps": 5,  # placed: the host vector loop's steps, a loop over run/
+    # placed: the host vector loop, over the device loop's batch of runs (configs, names, keys)
+    "vector_loop": 5.5,
     # 6, 7
     "sweep": 6,
     "cli": 7,

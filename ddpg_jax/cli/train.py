@@ -39,7 +39,14 @@ def train_parser() -> argparse.ArgumentParser:
         "train every combination of --seeds and the float fields' value lists (e.g. "
         "--actor-lr 1e-4,3e-4) in one compiled call of the on-device loop (the environments with a JAX version, listed by ddpg-jax info) (default: off: the host loop)"))
     parser.add_argument("--seeds", default=None, metavar="LIST", help=(
-        "with --on-device: the runs' seeds, e.g. 0-7, 0,3,5 or 0-3,8, each once (default: --seed)"))
+        "the runs' seeds, e.g. 0-7, 0,3,5 or 0-3,8, each once; with value lists, every "
+        "combination with every seed. Without --on-device, all runs train in one process on "
+        "a Gymnasium vector environment (the host vector loop), one directory each under "
+        "--run-dir (default: runs/vector-ENV_ID) (default: --seed)"))
+    parser.add_argument("--vector", choices=["sync", "async"], default=None, help=(
+        "host vector loop (--seeds, value lists): step the runs' environments in this process "
+        "(sync) or one process each (async: for environments whose step is expensive, Box2D, "
+        "MuJoCo) (default: sync)"))
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar when stderr is a terminal (default: True)")
     parser.add_argument("--track", choices=["tensorboard"], default=None, help=(
@@ -64,10 +71,14 @@ def _train(argv: list[str]) -> int:
     if args.resume and args.run_dir is not None and args.run_dir.resolve() != args.resume.resolve():
         raise ValueError(f"run_dir={str(args.run_dir)!r} differs from resume={str(args.resume)!r}; "
                          "allowed: --resume DIR alone (it continues in place)")
+    from ddpg_jax.cli.vector import check_vector_flag, train_vector_cli, wants_vector
+
+    vector_loop = not args.on_device and wants_vector(args, changes)
+    check_vector_flag(args, vector_loop)
     if args.on_device:
         return _train_on_device(args, changes)
-    if args.seeds is not None:
-        raise ValueError(f"seeds={args.seeds!r} needs --on-device; allowed: --seed N for one run")
+    if vector_loop:
+        return train_vector_cli(args, changes)
     for name, value in changes.items():
         if isinstance(value, list):
             if len(value) > 1:

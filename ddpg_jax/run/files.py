@@ -23,7 +23,8 @@ from ddpg_jax.plotting import plot_runs
 CONFIG_FILE = "config.json"
 BATCH_FILE = "batch.json"
 BATCH_NOTE = (
-    "the runs of an on-device batch advance together, in one vmapped call per segment; "
+    "the runs of a batch (on the device, or in the host vector loop) advance together, in one "
+    "vmapped call per segment or env step; "
     "batch-mates change the float32 rounding of its batched matmuls, so this run's config "
     "and seed alone give other numbers: reproducing it means rerunning its batch (these "
     "runs, in this order, from config.json with each one's seed and values)"

@@ -165,11 +165,11 @@ class Worker:
 
             results = train_runs(configs, root, names, overwrite=True, quiet=True,
                                  progress=self.progress, manifest=False)
-        else:
-            from ddpg_jax.loop import train
+        else:  # the group's trials x seeds in one process: the host vector loop
+            from ddpg_jax.vector_loop import train_vector
 
-            results = [train(c, root / n, overwrite=True, quiet=True, progress=self.progress)
-                       for c, n in zip(configs, names, strict=True)]
+            results = train_vector(configs, root, names, overwrite=True, quiet=True,
+                                   progress=self.progress, manifest=False)
         seconds = time.perf_counter() - t0
         self.steps += len(configs) * spec.total_steps
         self.seconds += seconds

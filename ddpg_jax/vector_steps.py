@@ -1,0 +1,235 @@
+"""The steps of the host vector loop (``vector_loop.train_vector``): one vector-env step
+and one jitted, vmapped train step per env step for every run, each run's records,
+evaluations, health, checkpoints and final outputs through the ``run`` package."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddpg_jax.checkpoint import checkpoint_path
+from ddpg_jax.config import Config
+from ddpg_jax.console import Progress, StopSignals
+from ddpg_jax.envs import EnvSpec, scale_action
+from ddpg_jax.envs.vector_env import final_observations
+from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
+from ddpg_jax.evaluation import evaluate
+from ddpg_jax.run.files import write_outputs
+from ddpg_jax.run.health import ADVICE, diverged_message, divergence, write_diverged
+from ddpg_jax.run.payload import Counters, save_payload
+from ddpg_jax.run.rundir import CHECKPOINT_DIR
+from ddpg_jax.runlog import RunLog
+from ddpg_jax.tracking import make_tracker
+from ddpg_jax.train_step import LOSS_FIELDS, EnvTransition, TrainStep
+
+
+def _row(tree: Any, i: int) -> Any:
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+class VectorRuns:
+    """The runs of one host vector batch: the stacked device state, the vector env, each
+    run's counters and files."""
+
+    def __init__(self, configs: list[Config], names: list[str], run_dirs: list[Path], root: Path,
+                 ts: TrainStep, spec: EnvSpec, envs, quiet: bool, track: str | None, sharding):
+        self.configs, self.base, self.names, self.run_dirs, self.root = configs, configs[0], names, run_dirs, root
+        self.ts, self.spec, self.envs, self.quiet, self.track = ts, spec, envs, quiet, track
+        self.sharding, self.dtype = sharding, np.dtype(ts.agent.dtype)
+        self.step_fn = jax.jit(jax.vmap(ts.step), donate_argnums=0, out_shardings=sharding)
+        self.act = jax.jit(ts.agent.act)
+        self.capturable = all(envs.call("capturable"))
+        self.diverged: dict[int, str] = {}
+        self.timing = {"loop_seconds": 0.0, "eval_seconds": 0.0, "first_step_seconds": 0.0}
+
+    def begin(self, states, obs: np.ndarray) -> None:
+        """New runs: the first observations (the seeded resets) and actions."""
+        self.counters = [Counters() for _ in self.configs]
+        self.last_saved: list[Path | None] = [None] * len(self.configs)
+        self.step, self.start_step, self.obs, self.fresh = 0, 0, np.asarray(obs), True
+        first = jax.jit(jax.vmap(self.ts.first_action), donate_argnums=0, out_shardings=self.sharding)
+        self.state, self.action, _ = first(self._placed(states), self.obs)
+
+    def resume_from(self, states, actions, obs, step, counters, last_saved) -> None:
+        self.state, self.action, self.obs = self._placed(states), actions, obs
+        self.step, self.counters, self.last_saved, self.fresh = step, counters, list(last_saved), False
+        self.start_step = step
+
+    def _placed(self, tree):
+        return tree if self.sharding is None else jax.device_put(tree, self.sharding)
+
+    def live(self) -> list[int]:
+        return [i for i in range(len(self.names)) if i not in self.diverged]
+
+    def train(self, bar: Progress) -> list[dict[str, Any]]:
+        base = self.base
+        with contextlib.ExitStack() as stack:
+            self.logs = [stack.enter_context(RunLog(d, make_tracker(self.track, d))) for d in self.run_dirs]
+            signals = stack.enter_context(StopSignals())
+            stack.callback(bar.stop)
+            self.bar = bar
+            if self.fresh and base.eval_every:
+                self.evaluate(0)
+            elif not self.fresh and not self.quiet:
+                bar.log(f"resuming {len(self.names)} runs in {self.root} from step {self.step}")
+            t0 = time.perf_counter()
+            self.run_steps(signals, t0)
+            np.asarray(self.action)
+            self.timing["loop_seconds"] = time.perf_counter() - t0
+            self.check_runs(self.step)
+            if any(self.last_saved[i] != checkpoint_path(self.run_dirs[i] / CHECKPOINT_DIR, self.step)
+                   for i in self.live()):
+                self.save(at_episode_start=np.asarray([c.ep_len == 0 for c in self.counters]))
+            evals = self.counters[self.live()[0]].evals
+            if not evals or evals[-1]["step"] != base.total_steps:
+                self.evaluate(base.total_steps)
+            if signals.signum:
+                raise TrainingInterrupted(signals.signum, self.step, self.last_saved[self.live()[0]], self.root)
+        results = self.finish()
+        if self.diverged:
+            raise TrainingDiverged(self.diverged_text())
+        return results
+
+    def run_steps(self, signals: StopSignals, t0: float) -> None:
+        """Steps to ``total_steps``, checkpointing on schedule and on a stop signal; a
+        checkpoint that cannot capture a mid-episode state waits for all runs' resets."""
+        every, pending, told, start = self.base.checkpoint_every, False, False, self.step
+        while self.step < self.base.total_steps:
+            done = self.advance()
+            if self.step == start + 1:
+                np.asarray(self.action)
+                self.timing["first_step_seconds"] = time.perf_counter() - t0
+            if (every and self.step % every == 0) or signals.signum:
+                pending = True
+            if pending and (self.capturable or done[self.live()].all()):
+                self.check_runs(self.step)
+                self.save(at_episode_start=done)
+                pending = False
+                if signals.signum:
+                    raise TrainingInterrupted(signals.signum, self.step,
+                                              self.last_saved[self.live()[0]], self.root)
+            elif signals.signum and not told:
+                told = True
+                self.bar.log("stopping where every run begins an episode (this environment's "
+                             "state cannot be saved mid-episode); a second signal stops at once")
+
+    def advance(self) -> np.ndarray:
+        """One env step of every run and one call of the vmapped train step; returns
+        ``done [R]``."""
+        self.step += 1
+        t, base = self.step, self.base
+        a = np.asarray(self.action)
+        sent = scale_action(a, self.spec.action_low, self.spec.action_high)
+        for i in self.diverged:  # a diverged run's env steps on with a neutral action
+            sent[i] = scale_action(np.zeros_like(a[i]), self.spec.action_low, self.spec.action_high)
+        next_obs, reward, terminated, truncated, info = self.envs.step(sent)
+        done = terminated | truncated
+        final = final_observations(next_obs, done, info)
+        d = self.dtype
+        transition = EnvTransition(self.obs.astype(d), a.astype(d), reward.astype(d), final.astype(d),
+                                   terminated.astype(d), truncated.astype(d))
+        self.state, self.action, losses = self.step_fn(self.state, transition, next_obs.astype(np.float32))
+        self.obs = next_obs
+        logged = t % base.log_every == 0
+        if logged:
+            updates = np.asarray(self.state.agent.step)
+            loss = {k: np.asarray(getattr(losses, k)) for k in LOSS_FIELDS}
+        for i in self.live():
+            c, log = self.counters[i], self.logs[i]
+            c.step, c.ep_return, c.ep_len = t, c.ep_return + float(reward[i]), c.ep_len + 1
+            if done[i]:
+                c.episode += 1
+                log.write("episode", episode=c.episode, step=t, **{"return": c.ep_return}, length=c.ep_len)
+                c.ep_return, c.ep_len = 0.0, 0
+            if logged:
+                log.write("train", step=t, updates=int(updates[i]), **{k: float(v[i]) for k, v in loss.items()})
+        if done.any():
+            self.bar.update(t, ret=float(np.mean(reward)))
+        if logged:
+            self.check_runs(t)
+        if base.eval_every and t % base.eval_every == 0:
+            self.check_runs(t)
+            self.evaluate(t)
+            for log in self.logs:
+                log.flush()
+        return done
+
+    def evaluate(self, step: int) -> None:
+        """Each live run's deterministic evaluation, as its single run makes it."""
+        t0 = time.perf_counter()
+        policies = self.ts.agent.policy_of(self.state.agent)
+        means = []
+        for i in self.live():
+            config, params = self.configs[i], _row(policies, i)
+            result = evaluate(lambda o, p=params: self.act(p, o), config.gym_id, config.eval_episodes,
+                              config.eval_seed)
+            self.logs[i].write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
+            self.counters[i].evals.append({"step": step, **result})
+            means.append(result["mean_return"])
+        self.bar.update(step, ev=float(np.mean(means)))
+        if not self.quiet:
+            self.bar.log(f"step {step:>7d}  eval return, mean of {len(means)} runs {np.mean(means):8.1f}")
+        self.timing["eval_seconds"] += time.perf_counter() - t0
+
+    def check_runs(self, step: int) -> None:
+        """Marks each run that went non-finite (its records stop); raises once all have."""
+        for i in self.live():
+            found = divergence(_row(self.state, i), step)
+            if found is None:
+                continue
+            self.logs[i].flush()
+            write_diverged(self.run_dirs[i], *found, step, self.last_saved[i])
+            self.diverged[i] = diverged_message(*found, self.last_saved[i], self.names[i])
+            if not self.quiet and self.live():
+                self.bar.log(f"{self.diverged[i]}; the batch's other runs go on")
+        if not self.live():
+            raise TrainingDiverged(self.diverged_text())
+
+    def diverged_text(self) -> str:
+        runs = "; ".join(self.diverged[i] for i in sorted(self.diverged))
+        others = len(self.names) - len(self.diverged)
+        went_on = f"; the batch's other {others} runs trained to the end" if others else ""
+        return f"{runs}{went_on} (each diverged run says where in its diverged.json; {ADVICE})"
+
+    def save(self, at_episode_start: np.ndarray) -> None:
+        """Each live run's checkpoint of this step (``run.save_payload``)."""
+        snapshots = self.envs.call("snapshot", False)
+        if not self.capturable:
+            starts = self.envs.call("snapshot", True)
+            snapshots = [s if at_episode_start[i] else snapshots[i] for i, s in enumerate(starts)]
+        seconds = self.timing["loop_seconds"]
+        host = jax.tree.map(np.asarray, (self.state, self.action))
+        for i in self.live():
+            self.logs[i].sync()
+            c = self.counters[i]
+            counters = dataclasses.replace(c, train_seconds=c.train_seconds + seconds)
+            tree = {"state": _row(host[0], i), "action": host[1][i], "obs": self.obs[i]}
+            self.last_saved[i] = save_payload(self.run_dirs[i] / CHECKPOINT_DIR, self.configs[i], tree,
+                                              counters, snapshots[i], self.logs[i].position())
+
+    def finish(self) -> list[dict[str, Any]]:
+        """Each live run's ``eval.json``, ``rewards.png`` and ``timing.json``."""
+        timing, runs = self.timing, len(self.names)
+        steady = timing["loop_seconds"] - timing["eval_seconds"] - timing["first_step_seconds"]
+        done = self.step - self.start_step
+        rate = (done - 1) * runs / steady if done > 1 and steady > 0 else None
+        results = []
+        for i in self.live():
+            c = self.counters[i]
+            record = {**timing, "runs_in_call": runs, "aggregate_steps_per_second": rate,
+                      "steps_per_second": rate / runs if rate else None,
+                      "loop_seconds_all_parts": c.train_seconds + timing["loop_seconds"],
+                      "note": "host vector loop: all runs advance together, one vmapped call per "
+                              "env step; steps_per_second per run after the first (compiling) step, "
+                              "evaluations excluded; of the last part only when resumed"}
+            final = write_outputs(self.run_dirs[i], c.evals[-1], c.evals, record)
+            results.append({**final, "run_dir": str(self.run_dirs[i]),
+                            "steps_per_second": record["steps_per_second"]})
+        return results
