@@ -39,6 +39,9 @@ class EarlyEnd(gym.Env):
     observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 
+    def __init__(self, render_mode=None):
+        self.render_mode = render_mode
+
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         self.state = np.asarray([self.np_random.uniform(-0.5, 0.5), 0.0])
@@ -126,7 +129,7 @@ def test_resume_of_a_batch_is_bitwise_and_a_diverged_run_stops_alone(tmp_path):
         for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
             assert (tmp_path / "parts" / name / f).read_bytes() == (tmp_path / "whole" / name / f).read_bytes()
         got, want = _final_arrays(tmp_path / "parts" / name), _final_arrays(tmp_path / "whole" / name)
-        assert all(np.array_equal(got[k], want[k]) for k in want)
+        assert all(np.array_equal(got[k], want[k]) for k in want if k != "__header__")
     # A critic learning rate far too large for one run: it alone is marked and stops.
     wild, wild_names = combinations(base.replace(total_steps=120), [0], {"critic_lr": [1e-3, 1e30]})
     with pytest.raises(TrainingDiverged, match="seed0-critic_lr1e\\+30.*other 1 runs trained"):

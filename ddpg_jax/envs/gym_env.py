@@ -211,22 +211,24 @@ def restore_env(env: gym.Env, snap: Any, seed: int) -> np.ndarray | None:
             raise ValueError("environment snapshot holds a state, but this environment has none")
         raw, elapsed = snap["state"], snap.get("elapsed_steps")
         current = u.state
+        # The state's dtype may change within an episode (MountainCarContinuous resets
+        # to float64 and steps to float32): the snapshot's own float dtype is restored.
         if (
             not isinstance(raw, dict)
-            or raw.get("dtype") != current.dtype.str
+            or raw.get("dtype") not in (np.dtype(np.float32).str, np.dtype(np.float64).str)
             or not isinstance(raw.get("values"), list)
             or len(raw["values"]) != current.size
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw["values"])
         ):
             raise ValueError(
-                f"environment state does not fit {current.dtype}{list(current.shape)}"
+                f"environment state does not fit {list(current.shape)} (float32 or float64)"
             )
         if limit is not None and not (
             isinstance(elapsed, int) and not isinstance(elapsed, bool)
             and 0 <= elapsed < (limit._max_episode_steps or 2**62)
         ):
             raise ValueError(f"elapsed_steps={elapsed!r} does not fit the time limit")
-        u.state = np.asarray(raw["values"], current.dtype).reshape(current.shape)
+        u.state = np.asarray(raw["values"], np.dtype(raw["dtype"])).reshape(current.shape)
         if limit is not None:
             limit._elapsed_steps = elapsed
         u.np_random = np_random
