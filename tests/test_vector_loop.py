@@ -191,3 +191,22 @@ def test_async_refuses_an_env_registered_at_run_time_and_writes_nothing(tmp_path
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "vector='async' is invalid for env_id='VectorEarlyEnd-v0'" in err[0], err
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_a_host_sweep_trains_a_groups_trials_times_seeds_in_one_process(tmp_path, capsys):
+    pytest.importorskip("optuna")
+    from ddpg_jax.cli import main
+
+    path = tmp_path / "s.toml"
+    path.write_text('[sweep]\ntotal_steps = 100\nloop = "host"\nbatch_trials = 2\nseeds = "0-1"\n'
+                    "[base]\neval_every = 0\neval_episodes = 1\nlearning_starts = 48\nbatch_size = 32\n"
+                    "hidden_sizes = [32, 32]\n[space]\nactor_lr = [1e-4, 3e-4]\n")
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--dir", str(out), "--no-progress"]) == 0
+    assert "training trials 0, 1 (4 runs, host loop)" in capsys.readouterr().err
+    for trial in ("trial-0000", "trial-0001"):
+        summary = json.loads((out / "trials" / trial / "trial.json").read_text())
+        assert summary["status"] == "complete" and summary["batch"]["runs"] == 4
+        assert (out / "trials" / trial / "seed1" / "batch.json").exists()
+    assert main(["report", str(out)]) == 0
