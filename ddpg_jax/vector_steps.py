@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ddpg_jax.checkpoint import checkpoint_path
@@ -79,7 +78,7 @@ class VectorRuns:
                 self.evaluate(0)
             elif not self.fresh and not self.quiet:
                 bar.log(f"resuming {len(self.names)} runs in {self.root} from step {self.step}")
-            t0 = time.perf_counter()
+            self.t0 = t0 = time.perf_counter()
             self.run_steps(signals, t0)
             np.asarray(self.action)
             self.timing["loop_seconds"] = time.perf_counter() - t0
@@ -141,17 +140,19 @@ class VectorRuns:
         if logged:
             updates = np.asarray(self.state.agent.step)
             loss = {k: np.asarray(getattr(losses, k)) for k in LOSS_FIELDS}
+        ended = []
         for i in self.live():
             c, log = self.counters[i], self.logs[i]
             c.step, c.ep_return, c.ep_len = t, c.ep_return + float(reward[i]), c.ep_len + 1
             if done[i]:
                 c.episode += 1
                 log.write("episode", episode=c.episode, step=t, **{"return": c.ep_return}, length=c.ep_len)
+                ended.append(c.ep_return)
                 c.ep_return, c.ep_len = 0.0, 0
             if logged:
                 log.write("train", step=t, updates=int(updates[i]), **{k: float(v[i]) for k, v in loss.items()})
-        if done.any():
-            self.bar.update(t, ret=float(np.mean(reward)))
+        if ended:
+            self.bar.update(t, ret=float(np.mean(ended)))
         if logged:
             self.check_runs(t)
         if base.eval_every and t % base.eval_every == 0:
@@ -180,8 +181,9 @@ class VectorRuns:
 
     def check_runs(self, step: int) -> None:
         """Marks each run that went non-finite (its records stop); raises once all have."""
+        host = jax.tree.map(np.asarray, self.state)  # one read of every run (zero-copy on CPU)
         for i in self.live():
-            found = divergence(_row(self.state, i), step)
+            found = divergence(_row(host, i), step)
             if found is None:
                 continue
             self.logs[i].flush()
@@ -204,7 +206,7 @@ class VectorRuns:
         if not self.capturable:
             starts = self.envs.call("snapshot", True)
             snapshots = [s if at_episode_start[i] else snapshots[i] for i, s in enumerate(starts)]
-        seconds = self.timing["loop_seconds"]
+        seconds = time.perf_counter() - self.t0
         host = jax.tree.map(np.asarray, (self.state, self.action))
         for i in self.live():
             self.logs[i].sync()

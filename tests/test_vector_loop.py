@@ -181,6 +181,8 @@ def test_cli_seeds_on_a_gymnasium_env_stops_on_sigterm_and_each_run_is_a_run(tmp
     assert main(["plot", str(root / "seed0"), str(root / "seed1"), "--out", str(tmp_path / "p.png")]) == 0
     assert main(["train", "--resume", str(root), "--tau", "0.1"]) == 2
     assert "--tau cannot change" in capsys.readouterr().err
+    assert main(["train", "--resume", str(root / "seed1")]) == 2
+    assert f"allowed: ddpg-jax train --resume {str(root)!r}" in capsys.readouterr().err
 
 
 def test_async_refuses_an_env_registered_at_run_time_and_writes_nothing(tmp_path, capsys):

@@ -21,7 +21,11 @@ def wants_vector(args: argparse.Namespace, changes: dict[str, Any]) -> bool:
     """Whether ``train`` (without ``--on-device``) runs the host vector loop: ``--seeds``,
     a value list of several numbers, or ``--resume`` of a batch's directory."""
     if args.resume is not None:
-        return (Path(args.resume) / "vector.json").is_file()
+        resume = Path(args.resume)
+        if (resume.parent / "vector.json").is_file() and (resume / "batch.json").is_file():
+            raise ValueError(f"run_dir={str(resume)!r} is one run of a host vector batch, which "
+                             f"resumes together; allowed: ddpg-jax train --resume {str(resume.parent)!r}")
+        return (resume / "vector.json").is_file()
     return args.seeds is not None or any(isinstance(v, list) and len(v) > 1 for v in changes.values())
 
 
