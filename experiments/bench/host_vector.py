@@ -15,7 +15,11 @@ step, evaluations excluded; for the separate processes, the two concurrent runs'
 summed). The table gives medians over rounds and each variant's ratio to the separate
 processes. Evaluations during training are off (``--eval-every 0``); every other field is
 the default config's. JAX's persistent compilation cache is on, as for a user: from the
-second round on, both sides load their compiled steps.
+second round on, both sides load their compiled steps. A third figure, env steps per CPU
+second of the processes (user + system, ``getrusage`` of the finished children; an async
+variant's workers are counted where their parent reaped them), is what a machine shared
+with other work shows best: there the scheduler gives each process a share, so two
+processes get twice one's.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -48,30 +53,38 @@ def _wait(proc: subprocess.Popen) -> None:
         raise SystemExit(f"a training process failed ({proc.returncode}): {err.strip()[-500:]}")
 
 
+def _cpu_seconds() -> float:
+    """User and system CPU seconds of this process's finished children so far."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def _rate(run_dir: Path, key: str) -> float:
     return float(json.loads((run_dir / "timing.json").read_text())[key])
 
 
 def vector_variant(mode: str, seeds: int, total_steps: int, env_id: str, tmp: Path) -> dict:
     root = tmp / f"vector-{mode}"
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), _cpu_seconds()
     _wait(_train(["--seeds", f"0-{seeds - 1}", "--vector", mode], root, total_steps, env_id))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu_seconds() - cpu0
     return {"wall_seconds": wall, "aggregate": seeds * total_steps / wall,
+            "steps_per_cpu_second": seeds * total_steps / cpu,
             "loop_aggregate": _rate(root / "seed0", "aggregate_steps_per_second")}
 
 
 def separate_variant(seeds: int, total_steps: int, env_id: str, tmp: Path) -> dict:
     """The seeds as separate processes, two at a time."""
-    t0, loop_rates = time.perf_counter(), []
+    t0, cpu0, loop_rates = time.perf_counter(), _cpu_seconds(), []
     for first in range(0, seeds, 2):
         pair = list(range(first, min(first + 2, seeds)))
         procs = [_train(["--seed", str(s)], tmp / f"single-{s}", total_steps, env_id) for s in pair]
         for proc in procs:
             _wait(proc)
         loop_rates.append(sum(_rate(tmp / f"single-{s}", "steps_per_second") for s in pair))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu_seconds() - cpu0
     return {"wall_seconds": wall, "aggregate": seeds * total_steps / wall,
+            "steps_per_cpu_second": seeds * total_steps / cpu,
             "loop_aggregate": statistics.median(loop_rates)}
 
 
@@ -97,12 +110,14 @@ def main() -> None:
     median = {n: {k: statistics.median(rd[n][k] for rd in rounds) for k in rounds[0][n]} for n in names}
     base = median["separate_2_at_a_time"]
     print(f"\n{args.env_id}, {args.seeds} seeds x {args.total_steps} steps, medians of {args.rounds} rounds")
-    print("| variant | wall s | env steps/s, end to end | ratio | loop env steps/s | ratio |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| variant | wall s | env steps/s, end to end | ratio | loop env steps/s | ratio "
+          "| env steps per CPU s | ratio |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for n in names:
         m = median[n]
         print(f"| {n} | {m['wall_seconds']:.0f} | {m['aggregate']:.0f} | {m['aggregate'] / base['aggregate']:.2f}x "
-              f"| {m['loop_aggregate']:.0f} | {m['loop_aggregate'] / base['loop_aggregate']:.2f}x |")
+              f"| {m['loop_aggregate']:.0f} | {m['loop_aggregate'] / base['loop_aggregate']:.2f}x "
+              f"| {m['steps_per_cpu_second']:.0f} | {m['steps_per_cpu_second'] / base['steps_per_cpu_second']:.2f}x |")
     result = {"env_id": args.env_id, "seeds": args.seeds, "total_steps": args.total_steps,
               "rounds": rounds, "median": median, "machine": platform.processor() or platform.machine(),
               "cpus": os.cpu_count(), "load_average_at_end": os.getloadavg()}
