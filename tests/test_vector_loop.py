@@ -212,3 +212,14 @@ def test_a_host_sweep_trains_a_groups_trials_times_seeds_in_one_process(tmp_path
         assert summary["status"] == "complete" and summary["batch"]["runs"] == 4
         assert (out / "trials" / trial / "seed1" / "batch.json").exists()
     assert main(["report", str(out)]) == 0
+
+
+@pytest.mark.slow
+def test_async_gives_the_numbers_of_sync(tmp_path):
+    base = CASES["Pendulum-v1"].replace(total_steps=80, eval_every=0, checkpoint_every=40)
+    configs, names = combinations(base, [0, 1], {})
+    for mode in ("sync", "async"):
+        train_vector(configs, tmp_path / mode, names, vector=mode, quiet=True)
+    for name in names:
+        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
+            assert (tmp_path / "async" / name / f).read_bytes() == (tmp_path / "sync" / name / f).read_bytes()
