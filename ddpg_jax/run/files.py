@@ -23,11 +23,11 @@ from ddpg_jax.plotting import plot_runs
 CONFIG_FILE = "config.json"
 BATCH_FILE = "batch.json"
 BATCH_NOTE = (
-    "the runs of one chunk of an on-device batch (the runs below) advance together, in one "
-    "vmapped call per segment, sharded over `devices` devices; chunk-mates change the float32 "
-    "rounding of its batched matmuls, so this run's config and seed alone give other numbers: "
-    "reproducing it means rerunning its chunk (these runs, in this order, from config.json "
-    "with each one's seed and values)"
+    "the runs of a batch (a chunk of an on-device batch, or the host vector loop's runs) "
+    "advance together, in one vmapped call per segment or env step (on the device, sharded "
+    "over `devices` devices); batch-mates change the float32 rounding of its batched matmuls, "
+    "so this run's config and seed alone give other numbers: reproducing it means rerunning "
+    "its batch (these runs, in this order, from config.json with each one's seed and values)"
 )
 
 
