@@ -40,6 +40,7 @@ from ddpg_jax.console import Progress
 from ddpg_jax.envs import make_env
 from ddpg_jax.envs.vector_env import check_vector_mode, make_vector_env
 from ddpg_jax.hyperparams import check_same_structure, stack_hyperparams
+from ddpg_jax.loop import check_host_loop
 from ddpg_jax.ondevice.batch import membership, stacked_hyperparams
 from ddpg_jax.ondevice.scan import runs_sharding, seed_keys
 from ddpg_jax.resources import available_memory, memory_parts, over_budget
@@ -125,6 +126,10 @@ def train_vector(configs: list[Config], root: str | Path, names: list[str], *,
     if resume:
         configs, names, skipped = _without_diverged(configs, names, root)
     base = check_same_structure(configs)
+    check_host_loop(base)
+    if base.demos:
+        raise ValueError(f"demos={base.demos!r} is the single host loop's; allowed: --demos "
+                         "without --seeds or value lists")
     check_vector_mode(vector, base.gym_id)
     probe, spec = make_env(base.gym_id)  # fails early on a bad id or action space
     probe.close()
