@@ -149,7 +149,7 @@ def _info(argv: list[str]) -> int:
     print(f"{'backend':<13} {found['backend']}")
     print(f"{'devices':<13} {', '.join(found['devices'])}")
     print(f"{'host devices':<13} {host_devices.describe(chosen)}; for the batched commands "
-          "(train --on-device, sweep)")
+          "(train --on-device, train --seeds, sweep)")
     cache = found["compilation_cache"]
     print(f"{'compile cache':<13} {cache or f'off ({compile_cache.ENV_VAR}=off)'}")
     for loop, env_ids in found["environments"].items():

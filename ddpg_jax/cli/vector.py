@@ -73,8 +73,10 @@ def train_vector_cli(args: argparse.Namespace, changes: dict[str, Any]) -> int:
     if args.print_config:
         raise ValueError("--print-config shows one run's config; allowed: --print-config without "
                          "--seeds or value lists")
+    from ddpg_jax import compile_cache, host_devices
+
+    host_devices.configure()  # before jax is imported: the runs axis shards over the cores
     configs, names, root, mode = _runs(args, changes)
-    from ddpg_jax import compile_cache
 
     compile_cache.enable(args.compile_cache)
     from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
