@@ -30,11 +30,17 @@ def versions() -> dict[str, str | None]:
 def environments() -> dict[str, list[str]]:
     """Loop -> the environments it runs: the host loop runs any Gymnasium id that
     ``envs.make_env`` accepts, the device loop the ids with a JAX environment
-    (``envs.JAX_ENVS``)."""
+    (``envs.JAX_ENVS``), each with the command that installs what it needs where that is
+    missing."""
     from ddpg_jax.envs import JAX_ENVS
+    from ddpg_jax.envs.registry import missing_install
+
+    def listed(env_id: str) -> str:
+        command = missing_install(env_id)
+        return env_id if command is None else f"{env_id} (needs: {command})"
 
     return {"host loop": ["any Gymnasium id with a flat Box action and observation space"],
-            "device loop": list(JAX_ENVS)}
+            "device loop": [listed(env_id) for env_id in JAX_ENVS]}
 
 
 def collect() -> dict[str, Any]:

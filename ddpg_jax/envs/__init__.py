@@ -16,7 +16,13 @@ from ddpg_jax.envs.gym_env import (
 from ddpg_jax.envs.jax_env import JaxEnv, JaxEnvSpec, StepMetric, episode_metrics, jax_env_template
 from ddpg_jax.envs.pendulum_jax import Pendulum, PendulumState, make_pendulum, make_pendulum_env
 from ddpg_jax.envs.pixels import pixels_id
-from ddpg_jax.envs.registry import JAX_ENVS, extra_metrics, make_jax_env, register_jax_env
+from ddpg_jax.envs.registry import (
+    JAX_ENVS,
+    check_jax_env,
+    extra_metrics,
+    make_jax_env,
+    register_jax_env,
+)
 
 __all__ = [
     "JAX_ENVS",
@@ -28,6 +34,7 @@ __all__ = [
     "PendulumState",
     "StepMetric",
     "can_snapshot_mid_episode",
+    "check_jax_env",
     "env_snapshot",
     "episode_metrics",
     "extra_metrics",

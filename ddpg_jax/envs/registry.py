@@ -8,11 +8,13 @@ device loop's record the same ones, from one definition.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
 import jax.numpy as jnp
 
+from ddpg_jax.envs import mjx_env
 from ddpg_jax.envs.jax_env import JaxEnv, StepMetric
 from ddpg_jax.envs.mountain_car_jax import make_mountain_car_env
 from ddpg_jax.envs.pendulum_jax import EXTRA_METRICS as PENDULUM_METRICS
@@ -21,7 +23,10 @@ from ddpg_jax.envs.pendulum_jax import make_pendulum_env
 JAX_ENVS: dict[str, Callable[[Any], JaxEnv]] = {
     "Pendulum-v1": make_pendulum_env,
     "MountainCarContinuous-v0": make_mountain_car_env,
+    # MuJoCo's on MJX (the mjx extra; mjx_env imports it on first use)
+    **{env_id: functools.partial(mjx_env.make_mjx_env, env_id) for env_id in mjx_env.TASKS},
 }
+
 _METRICS: dict[str, dict[str, StepMetric]] = {"Pendulum-v1": PENDULUM_METRICS}
 
 
@@ -32,11 +37,26 @@ def register_jax_env(env_id: str, make: Callable[[Any], JaxEnv]) -> None:
     _METRICS[env_id] = dict(make(jnp.float32).spec.extra_metrics)
 
 
+def check_jax_env(env_id: str) -> None:
+    """Raises ``ValueError`` unless ``env_id`` has a JAX environment whose packages are
+    installed (a missing extra: the message names the install command)."""
+    if env_id not in JAX_ENVS:
+        make_jax_env(env_id)  # raises, naming the ids that have one
+    if env_id in mjx_env.TASKS:
+        mjx_env.import_mjx(env_id)
+
+
+def missing_install(env_id: str) -> str | None:
+    """The command that installs what ``env_id``'s JAX environment needs, where it is not
+    installed (None: nothing is missing)."""
+    return None if env_id not in mjx_env.TASKS or mjx_env.mjx_installed() else mjx_env.INSTALL
+
+
 def make_jax_env(env_id: str, dtype: Any = jnp.float32) -> JaxEnv:
     """The JAX environment of ``env_id``.
 
     Raises:
-      ValueError: ``env_id`` has none.
+      ValueError: ``env_id`` has none, or one whose packages are not installed.
     """
     if env_id not in JAX_ENVS:
         raise ValueError(

@@ -1,0 +1,120 @@
+"""The MJX tasks (``InvertedDoublePendulum-v5``, ``HalfCheetah-v5``) against Gymnasium's
+MuJoCo environments, from the same ``qpos``/``qvel`` under the same random actions
+(``mjx_gaps.gaps``), in float32 and float64; ``jit == vmap`` bitwise; the reset's
+distribution; their registration; and the bad-input lines (a missing extra names the install
+command, a model file that does not load names the path).
+
+Numbers (``experiments/envs/mjx_gaps.py``, seeds 0-2, 100 steps; the README there has the
+table): BOUNDS below are about 10x the measured maxima (MuJoCo's C solver and MJX do not
+agree bit for bit; the free-running gaps grow as the trajectories separate).
+
+Without ``mujoco-mjx`` installed, the tests that step the physics skip.
+
+Covers: ddpg_jax/envs/mjx_env.py
+"""
+
+import importlib.util
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mjx_gaps import gaps, summary
+
+from ddpg_jax.cli import main
+from ddpg_jax.envs import JAX_ENVS, check_jax_env
+from ddpg_jax.envs.mjx_env import INSTALL, TASKS, make_mjx_task
+from ddpg_jax.info import environments
+
+HAS_MJX = importlib.util.find_spec("mujoco") is not None and (
+    importlib.util.find_spec("mujoco.mjx") is not None)
+needs_mjx = pytest.mark.skipif(not HAS_MJX, reason=f"mujoco-mjx is not installed ({INSTALL})")
+IDP, CHEETAH = "InvertedDoublePendulum-v5", "HalfCheetah-v5"
+
+# (env_id, dtype) -> comparison -> max allowed gap (qpos, qvel, obs, reward) over 100 steps.
+BOUNDS = {
+    (IDP, "float32"): {"synced": (1e-4, 1e-3, 1e-3, 1e-3), "free": (1e-2, 1e-1, 1e-1, 1e-1)},
+    (CHEETAH, "float32"): {"synced": (1e-4, 1e-3, 1e-3, 1e-3), "free": (1e-2, 1e-1, 1e-1, 1e-1)},
+    (IDP, "float64"): {"synced": (1e-8, 1e-8, 1e-8, 1e-8), "free": (1e-6, 1e-6, 1e-6, 1e-6)},
+}
+
+
+def test_registered_for_the_device_loop_and_listed():
+    assert {IDP, CHEETAH} <= set(JAX_ENVS) and set(TASKS) == {IDP, CHEETAH}
+    assert {IDP, CHEETAH} <= set(environments()["device loop"])
+
+
+def test_a_missing_extra_names_the_install_command(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mujoco.mjx", None)  # import mujoco.mjx raises ImportError
+    with pytest.raises(ValueError) as e:
+        check_jax_env(IDP)
+    assert INSTALL in str(e.value) and IDP in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_command_line_names_the_install_command_and_writes_nothing(monkeypatch, tmp_path,
+                                                                       capsys):
+    monkeypatch.setitem(sys.modules, "mujoco.mjx", None)
+    run_dir = tmp_path / "runs"
+    assert main(["train", "--on-device", "--env-id", IDP, "--seeds", "0-3", "--run-dir",
+                 str(run_dir), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and INSTALL in err[0] and "Traceback" not in err[0], err
+    assert not run_dir.exists()
+
+
+@needs_mjx
+@pytest.mark.parametrize("text", [None, "<mujoco><worldbody><body></mujoco>"])
+def test_a_model_file_that_does_not_load_is_one_line_with_the_path(tmp_path, text):
+    path = tmp_path / "model.xml"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ValueError) as e:
+        make_mjx_task(IDP, xml_path=path)
+    message = str(e.value)
+    assert message.startswith(f"model file {path} does not load: ") and "\n" not in message
+
+
+def _check(env_id, dtype):
+    with jax.enable_x64(dtype == "float64"):
+        result = summary(gaps(env_id, jnp.dtype(dtype), steps=100, seed=0))
+    names = ("qpos", "qvel", "obs", "reward")
+    for kind, bounds in BOUNDS[(env_id, dtype)].items():
+        for name, bound in zip(names, bounds, strict=True):
+            assert result[kind][name] <= bound, (kind, name, result[kind])
+        assert result[kind]["terminated_disagree"] == [], result[kind]
+    assert result["reset_obs"] <= BOUNDS[(env_id, dtype)]["synced"][2]
+
+
+@needs_mjx
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", [IDP, CHEETAH])
+def test_float32_steps_stay_near_gymnasium(env_id):
+    _check(env_id, "float32")
+
+
+@needs_mjx
+@pytest.mark.slow
+def test_float64_steps_stay_near_gymnasium():
+    _check(IDP, "float64")
+
+
+@needs_mjx
+@pytest.mark.slow
+def test_jit_equals_vmap_bitwise_and_the_reset_distribution():
+    env = make_mjx_task(IDP)
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    states, obs = jax.vmap(env.reset)(keys)
+    actions = jnp.linspace(-1.0, 1.0, 4)[:, None]
+    batched = jax.vmap(env.step)(states, actions)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    for i in range(4):
+        state, single_obs = reset(keys[i])
+        one = step(state, actions[i])
+        assert all(np.array_equal(a, b[i]) for a, b in zip(jax.tree.leaves((state, single_obs, one)),
+                                                          jax.tree.leaves((
+                                                              jax.tree.map(lambda x: x, states),
+                                                              obs, batched)), strict=True))
+    qpos0 = np.asarray(env.model.qpos0)
+    assert np.all(np.abs(np.asarray(states.qpos) - qpos0) <= 0.1)
+    assert obs.shape == (4, 9) and np.all(np.asarray(states.t) == 0)
