@@ -75,6 +75,29 @@ def test_a_model_file_that_does_not_load_is_one_line_with_the_path(tmp_path, tex
     assert message.startswith(f"model file {path} does not load: ") and "\n" not in message
 
 
+@pytest.mark.parametrize("env_id", [IDP, CHEETAH])
+def test_observation_reward_and_termination_read_the_data_as_gymnasium(env_id):
+    """The tasks' ``observe`` and ``outcome`` on Gymnasium's own MjData after each of 60
+    random steps give Gymnasium's observation, reward and termination (no MJX physics)."""
+    gym = pytest.importorskip("gymnasium")
+    pytest.importorskip("mujoco")
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=5)
+    task = TASKS[env_id]
+    rng = np.random.default_rng(5)
+    terminations = 0
+    with jax.enable_x64(True):
+        for _ in range(60):
+            action = rng.uniform(-1.0, 1.0, env.action_space.shape)
+            qpos_before = env.data.qpos.copy()
+            obs, reward, terminated, _, _ = env.step(action)
+            np.testing.assert_allclose(task.observe(env.data), obs, rtol=0, atol=1e-12)
+            mine, done = task.outcome(qpos_before, env.data, action, env.dt)
+            assert abs(float(mine) - reward) <= 1e-10 * max(1.0, abs(reward)) and bool(done) == terminated
+            terminations += terminated
+    assert env_id == CHEETAH or terminations > 0  # the pendulum falls: both branches are seen
+
+
 def _check(env_id, dtype):
     with jax.enable_x64(dtype == "float64"):
         result = summary(gaps(env_id, jnp.dtype(dtype), steps=100, seed=0))
