@@ -13,7 +13,6 @@ Without ``mujoco-mjx`` installed, the tests that step the physics skip.
 Covers: ddpg_jax/envs/mjx_env.py
 """
 
-import importlib.util
 import sys
 
 import jax
@@ -23,12 +22,11 @@ import pytest
 from mjx_gaps import gaps, summary
 
 from ddpg_jax.cli import main
-from ddpg_jax.envs import JAX_ENVS, check_jax_env
+from ddpg_jax.envs import JAX_ENVS, check_jax_env, mjx_env
 from ddpg_jax.envs.mjx_env import INSTALL, TASKS, make_mjx_task
 from ddpg_jax.info import environments
 
-HAS_MJX = importlib.util.find_spec("mujoco") is not None and (
-    importlib.util.find_spec("mujoco.mjx") is not None)
+HAS_MJX = mjx_env.mjx_installed()
 needs_mjx = pytest.mark.skipif(not HAS_MJX, reason=f"mujoco-mjx is not installed ({INSTALL})")
 IDP, CHEETAH = "InvertedDoublePendulum-v5", "HalfCheetah-v5"
 
@@ -43,6 +41,12 @@ BOUNDS = {
 def test_registered_for_the_device_loop_and_listed():
     assert {IDP, CHEETAH} <= set(JAX_ENVS) and set(TASKS) == {IDP, CHEETAH}
     assert {IDP, CHEETAH} <= set(environments()["device loop"])
+
+
+def test_info_names_the_install_command_where_mjx_is_missing(monkeypatch):
+    monkeypatch.setattr(mjx_env, "mjx_installed", lambda: False)
+    listed = environments()["device loop"]
+    assert f"{IDP} (needs: {INSTALL})" in listed and "Pendulum-v1" in listed
 
 
 def test_a_missing_extra_names_the_install_command(monkeypatch):
