@@ -20,6 +20,7 @@ nav:
       - The command line: cli.md
       - From Python: python.md
       - Many seeds and the device loop: many-seeds.md
+      - Environments: environments.md
       - Sweeps: sweeps.md
       - Checkpoints and resume: checkpoints.md
       - Parity with PyTorch: parity.md
