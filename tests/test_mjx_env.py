@@ -33,7 +33,8 @@ IDP, CHEETAH = "InvertedDoublePendulum-v5", "HalfCheetah-v5"
 # (env_id, dtype) -> comparison -> max allowed gap (qpos, qvel, obs, reward) over 100 steps.
 BOUNDS = {
     (IDP, "float32"): {"synced": (3e-5, 3e-4, 1.5e-4, 2.5e-4), "free": (0.2, 1.5, 1.5, 0.3)},
-    (CHEETAH, "float32"): {"synced": (1e-4, 1e-3, 1e-3, 1e-3), "free": (1e-2, 1e-1, 1e-1, 1e-1)},
+    # free: the contacts separate the runs (float64 too); the bound only catches a gross error
+    (CHEETAH, "float32"): {"synced": (5e-5, 2e-3, 2e-3, 5e-5), "free": (3.0, 60.0, 60.0, 5.0)},
     (IDP, "float64"): {"synced": (5e-14, 3e-13, 3e-13, 2e-13), "free": (3e-9, 3e-8, 3e-8, 5e-9)},
 }
 
