@@ -4,9 +4,12 @@ MuJoCo environments, from the same ``qpos``/``qvel`` under the same random actio
 distribution; their registration; and the bad-input lines (a missing extra names the install
 command, a model file that does not load names the path).
 
-Numbers (``experiments/envs/mjx_gaps.py``, seeds 0-2, 100 steps; the README there has the
-table): BOUNDS below are about 10x the measured maxima (MuJoCo's C solver and MJX do not
-agree bit for bit; the free-running gaps grow as the trajectories separate).
+Numbers (``experiments/envs/mjx_gaps.py``, seeds 0-2, 100 steps; the table is in
+docs/environments.md): started from Gymnasium's state each step, MJX is within 4e-4 of
+MuJoCo's C step in float32 and within a few ulps in float64; running freely, the runs
+separate (the falling double pendulum in float32, the cheetah's contacts even in float64).
+BOUNDS hold seed 0's gaps with a margin of about 5-10x; the free-run bounds of the
+cheetah only catch a gross error.
 
 Without ``mujoco-mjx`` installed, the tests that step the physics skip.
 
@@ -138,11 +141,9 @@ def test_jit_equals_vmap_bitwise_and_the_reset_distribution():
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     for i in range(4):
         state, single_obs = reset(keys[i])
-        one = step(state, actions[i])
-        assert all(np.array_equal(a, b[i]) for a, b in zip(jax.tree.leaves((state, single_obs, one)),
-                                                          jax.tree.leaves((
-                                                              jax.tree.map(lambda x: x, states),
-                                                              obs, batched)), strict=True))
+        alone = jax.tree.leaves((state, single_obs, step(state, actions[i])))
+        in_batch = jax.tree.leaves(jax.tree.map(lambda x, i=i: x[i], (states, obs, batched)))
+        assert all(np.array_equal(a, b) for a, b in zip(alone, in_batch, strict=True))
     qpos0 = np.asarray(env.model.qpos0)
     assert np.all(np.abs(np.asarray(states.qpos) - qpos0) <= 0.1)
     assert obs.shape == (4, 9) and np.all(np.asarray(states.t) == 0)
