@@ -135,9 +135,9 @@ def test_float64_steps_stay_near_gymnasium():
 def test_jit_equals_vmap_bitwise_and_the_reset_distribution():
     env = make_mjx_task(IDP)
     keys = jax.random.split(jax.random.PRNGKey(3), 4)
-    states, obs = jax.vmap(env.reset)(keys)
+    states, obs = jax.jit(jax.vmap(env.reset))(keys)
     actions = jnp.linspace(-1.0, 1.0, 4)[:, None]
-    batched = jax.vmap(env.step)(states, actions)
+    batched = jax.jit(jax.vmap(env.step))(states, actions)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     for i in range(4):
         state, single_obs = reset(keys[i])
