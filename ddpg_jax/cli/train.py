@@ -9,7 +9,7 @@ from typing import Any
 
 from ddpg_jax import compile_cache, host_devices
 from ddpg_jax.cli.args import COMMANDS, _Parser, add_config_flags, config_changes, flag
-from ddpg_jax.cli.values import parse_seeds
+from ddpg_jax.cli.values import batch_summary, parse_seeds
 from ddpg_jax.config import Config
 
 # What --resume may change, on either loop: the rest of each run's config is its
@@ -180,14 +180,7 @@ def _train_on_device(args: argparse.Namespace, changes: dict[str, Any]) -> int:
     except TrainingDiverged as e:
         print(f"ddpg-jax train: error: {e}", file=sys.stderr)
         return 1
-    import statistics
-
-    median = statistics.median(r["mean_return"] for r in results)
-    rate = results[0]["steps_per_second"]
-    print(f"{len(results)} runs on the device: median final eval {median:.1f} "
-          f"(Gymnasium, {configs[0].eval_episodes} episodes each); "
-          f"{'n/a' if rate is None else format(rate * len(results), '.0f')} env steps/s in all; "
-          f"wrote {root}")
+    print(batch_summary(results, configs[0].eval_episodes, "on the device (evaluated in Gymnasium)", root))
     return 0
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ddpg_jax.seed_ranges import parse_seeds
 
-__all__ = ["parse_seeds", "parse_values"]
+__all__ = ["batch_summary", "parse_seeds", "parse_values"]
 
 
 def parse_values(name: str, text: str) -> list[float]:
@@ -23,3 +23,15 @@ def parse_values(name: str, text: str) -> list[float]:
     if len(set(values)) < len(values):
         raise ValueError(f"{name}={text!r} gives a value twice; {allowed}")
     return values
+
+
+def batch_summary(results: list[dict], eval_episodes: int, what: str, root) -> str:
+    """The last line of a batched ``train``: the runs' median final evaluation and their
+    aggregate rate (``what``: where the runs ran, e.g. "on the device")."""
+    import statistics
+
+    median = statistics.median(r["mean_return"] for r in results)
+    rate = results[0]["steps_per_second"]
+    return (f"{len(results)} runs {what}: median final eval {median:.1f} ({eval_episodes} "
+            f"episodes each); {'n/a' if rate is None else format(rate * len(results), '.0f')} "
+            f"env steps/s in all; wrote {root}")

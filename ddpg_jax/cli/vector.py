@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ddpg_jax.cli.args import flag
-from ddpg_jax.cli.values import parse_seeds
+from ddpg_jax.cli.values import batch_summary, parse_seeds
 from ddpg_jax.config import Config
 
 # What --resume of a batch may change (``run.RESUME_MUTABLE``), besides these options.
@@ -97,12 +97,5 @@ def train_vector_cli(args: argparse.Namespace, changes: dict[str, Any]) -> int:
     except TrainingDiverged as e:
         print(f"ddpg-jax train: error: {e}", file=sys.stderr)
         return 1
-    import statistics
-
-    median = statistics.median(r["mean_return"] for r in results)
-    rate = results[0]["steps_per_second"]
-    print(f"{len(results)} runs in one process ({mode} vector env): median final eval {median:.1f} "
-          f"({configs[0].eval_episodes} episodes each); "
-          f"{'n/a' if rate is None else format(rate * len(results), '.0f')} env steps/s in all; "
-          f"wrote {root}")
+    print(batch_summary(results, configs[0].eval_episodes, f"in one process ({mode} vector env)", root))
     return 0
