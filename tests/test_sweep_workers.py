@@ -61,3 +61,24 @@ def test_released_claims_are_taken_over_at_once_and_finished_ones_never(tmp_path
     assert b.take_over(0) and b.mine == {0: 1}, "a released claim was not free at once"
     assert not b.take_over(1), "a finished trial was taken over"
     assert not Claims(storage, "s", stale_seconds=3600).take_over(0), "b's new claim was taken"
+
+
+def test_a_session_broken_by_a_lost_connection_is_retried_and_other_errors_are_not():
+    import optuna
+    import sqlalchemy
+
+    from ddpg_jax.sweep.retry import transient
+
+    def wrapped(inner):  # as Optuna raises it from a failed session
+        try:
+            try:
+                raise inner
+            except Exception as e:
+                raise optuna.exceptions.StorageInternalError("An exception is raised during the commit") from e
+        except optuna.exceptions.StorageInternalError as outer:
+            return outer
+
+    assert transient(wrapped(sqlalchemy.exc.PendingRollbackError("Can't reconnect until invalid transaction is rolled back")))
+    assert transient(wrapped(sqlalchemy.exc.OperationalError("SELECT 1", {}, Exception("server closed the connection"))))
+    assert not transient(wrapped(sqlalchemy.exc.IntegrityError("INSERT", {}, Exception("duplicate key"))))
+    assert not transient(ValueError("no storage error"))

@@ -27,7 +27,7 @@ BATCH_NOTE = (
     "advance together, in one vmapped call per segment or env step (on the device, sharded "
     "over `devices` devices); batch-mates change the float32 rounding of its batched matmuls, "
     "so this run's config and seed alone give other numbers: reproducing it means rerunning "
-    "its batch (these runs, in this order, from config.json with each one's seed and values)"
+    "its chunk (these runs, in this order, from config.json with each one's seed and values)"
 )
 
 

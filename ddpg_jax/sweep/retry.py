@@ -44,11 +44,16 @@ def retry_seconds() -> float:
 
 
 def transient(e: BaseException | None) -> bool:
-    """Whether ``e`` (or what it was raised from) is a lost or refused connection."""
+    """Whether ``e`` (or what it was raised from) is a lost or refused connection, or a
+    session left unusable by one (``PendingRollbackError``: the connection dropped inside
+    its transaction; Optuna rolls the session back as it raises, so a retried call, which
+    opens a session of its own, starts clean)."""
     import sqlalchemy
 
+    lost = (sqlalchemy.exc.OperationalError, sqlalchemy.exc.InterfaceError,
+            sqlalchemy.exc.PendingRollbackError)
     while e is not None:
-        if isinstance(e, (sqlalchemy.exc.OperationalError, sqlalchemy.exc.InterfaceError)):
+        if isinstance(e, lost):
             return True
         if isinstance(e, sqlalchemy.exc.DBAPIError) and e.connection_invalidated:
             return True
