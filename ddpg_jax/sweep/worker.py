@@ -165,6 +165,11 @@ class Worker:
 
             results = train_runs(configs, root, names, overwrite=True, quiet=True,
                                  progress=self.progress, manifest=False)
+        elif len(configs) == 1:  # one run: the host loop itself (bitwise `ddpg-jax train`)
+            from ddpg_jax.loop import train
+
+            results = [train(configs[0], root / names[0], overwrite=True, quiet=True,
+                             progress=self.progress)]
         else:  # the group's trials x seeds in one process: the host vector loop
             from ddpg_jax.vector_loop import train_vector
 
