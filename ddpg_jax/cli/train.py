@@ -9,7 +9,7 @@ from typing import Any
 
 from ddpg_jax import compile_cache, host_devices
 from ddpg_jax.cli.args import COMMANDS, _Parser, add_config_flags, config_changes, flag
-from ddpg_jax.cli.values import batch_summary, parse_seeds
+from ddpg_jax.cli.values import batch_summary
 from ddpg_jax.config import Config
 
 # What --resume may change, on either loop: the rest of each run's config is its
@@ -141,17 +141,10 @@ def _device_runs(args: argparse.Namespace, changes: dict[str, Any]) -> tuple[lis
 
         configs, names = resume_batch(args.resume, **{n: changes.get(n) for n in DEVICE_RESUME_FIELDS})
         return configs, names, args.resume
-    from ddpg_jax.ondevice.batch import combinations
+    from ddpg_jax.cli.vector import new_batch
 
-    values = {n: v for n, v in changes.items() if isinstance(v, list)}
-    fixed = {n: v for n, v in changes.items() if not isinstance(v, list)}
-    if args.seeds is not None and "seed" in fixed:
-        raise ValueError("seed and seeds are both given; allowed: --seeds LIST, or --seed N for one run")
-    base = Config.from_file(args.config) if args.config else Config()
-    base = base.replace(**fixed, **{n: v[0] for n, v in values.items()})
-    seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
-    configs, names = combinations(base, seeds, values)
-    pixels = "-pixels" if base.pixels else ""
+    configs, names, pixels = new_batch(args, changes)
+    base = configs[0]
     return configs, names, args.run_dir or Path("runs") / f"ondevice-{base.env_id}{pixels}"
 
 

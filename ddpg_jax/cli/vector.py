@@ -54,17 +54,8 @@ def _runs(args: argparse.Namespace, changes: dict[str, Any]) -> tuple[list[Confi
 
         configs, names, mode = resume_vector(args.resume, **{n: changes.get(n) for n in RESUME_FIELDS})
         return configs, names, Path(args.resume), args.vector or mode
-    from ddpg_jax.ondevice.batch import combinations
-
-    values = {n: v for n, v in changes.items() if isinstance(v, list)}
-    fixed = {n: v for n, v in changes.items() if not isinstance(v, list)}
-    if args.seeds is not None and "seed" in fixed:
-        raise ValueError("seed and seeds are both given; allowed: --seeds LIST, or --seed N for one run")
-    base = Config.from_file(args.config) if args.config else Config()
-    base = base.replace(**fixed, **{n: v[0] for n, v in values.items()})
-    seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
-    configs, names = combinations(base, seeds, values)
-    pixels = "-pixels" if base.pixels else ""
+    configs, names, pixels = new_batch(args, changes)
+    base = configs[0]
     return configs, names, args.run_dir or Path("runs") / f"vector-{base.env_id}{pixels}", args.vector or "sync"
 
 
@@ -99,3 +90,20 @@ def train_vector_cli(args: argparse.Namespace, changes: dict[str, Any]) -> int:
         return 1
     print(batch_summary(results, configs[0].eval_episodes, f"in one process ({mode} vector env)", root))
     return 0
+
+
+def new_batch(args: argparse.Namespace, changes: dict[str, Any]) -> tuple[list[Config], list[str], str]:
+    """A new batch's configs and run names (every combination of ``--seeds`` and the float
+    fields' value lists over ``--config``), and ``"-pixels"`` or ``""`` for its root's name;
+    shared by the host vector loop and the device loop."""
+    from ddpg_jax.ondevice.batch import combinations
+
+    values = {n: v for n, v in changes.items() if isinstance(v, list)}
+    fixed = {n: v for n, v in changes.items() if not isinstance(v, list)}
+    if args.seeds is not None and "seed" in fixed:
+        raise ValueError("seed and seeds are both given; allowed: --seeds LIST, or --seed N for one run")
+    base = Config.from_file(args.config) if args.config else Config()
+    base = base.replace(**fixed, **{n: v[0] for n, v in values.items()})
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
+    configs, names = combinations(base, seeds, values)
+    return configs, names, "-pixels" if base.pixels else ""
