@@ -51,3 +51,18 @@ def chunks(n_runs: int, devices: int = 1, max_runs: int = MAX_RUNS) -> list[slic
         out.append(slice(start, start + n))
         start += n
     return out
+
+
+def resumed_groups(names: list[str], recorded: object) -> list[list[int]]:
+    """A resumed batch's chunks as lists of indices into ``names``: the chunks ``recorded``
+    (lists of run names, as a batch's manifest keeps them) less the runs not in
+    ``names``, where they cover ``names`` exactly; otherwise (a batch written before
+    chunking, or an unreadable record) the whole batch as one chunk."""
+    index = {name: i for i, name in enumerate(names)}
+    whole = [list(range(len(names)))]
+    if not isinstance(recorded, list) or not all(isinstance(g, list) for g in recorded):
+        return whole
+    groups = [[index[n] for n in group if isinstance(n, str) and n in index] for group in recorded]
+    groups = [g for g in groups if g]
+    return groups if sorted(i for g in groups for i in g) == whole[0] else whole
+

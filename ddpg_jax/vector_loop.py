@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddpg_jax.atomic import write_atomic
+from ddpg_jax.batch_chunks import chunks, resumed_groups
 from ddpg_jax.checkpoint import CheckpointError
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress
@@ -42,7 +43,7 @@ from ddpg_jax.envs.vector_env import check_vector_mode, make_vector_env
 from ddpg_jax.hyperparams import check_same_structure, stack_hyperparams
 from ddpg_jax.loop import check_host_loop
 from ddpg_jax.ondevice.batch import membership, stacked_hyperparams
-from ddpg_jax.ondevice.scan import runs_sharding, seed_keys
+from ddpg_jax.ondevice.scan import default_max_runs, runs_sharding, seed_keys
 from ddpg_jax.resources import available_memory, memory_parts, over_budget
 from ddpg_jax.run.files import read_config, write_batch, write_config
 from ddpg_jax.run.health import read_diverged
@@ -95,7 +96,8 @@ def is_vector_root(path: str | Path) -> bool:
 def train_vector(configs: list[Config], root: str | Path, names: list[str], *,
                  vector: str = "sync", overwrite: bool = False, resume: bool = False,
                  progress: bool | None = None, quiet: bool = False, track: str | None = None,
-                 manifest: bool = True, dtype: Any = jnp.float32) -> list[dict[str, Any]]:
+                 manifest: bool = True, dtype: Any = jnp.float32,
+                 max_runs: int | None = None) -> list[dict[str, Any]]:
     """Trains ``configs`` together on the host and writes ``root/NAME`` per run.
 
     Args:
@@ -111,6 +113,9 @@ def train_vector(configs: list[Config], root: str | Path, names: list[str], *,
       track: also mirror each run's records to a tracker (as ``loop.train``).
       manifest: write ``root/vector.json`` (a sweep, whose batches share a root, leaves it out).
       dtype: the runs' float dtype (float64 needs ``jax_enable_x64``; tests).
+      max_runs: the most runs of one vmapped call (``batch_chunks.chunks``; default
+        ``batch_chunks.MAX_RUNS`` on a CPU). A resumed batch keeps the chunks
+        ``vector.json`` recorded.
 
     Returns:
       Per run: ``eval.json``'s contents plus ``run_dir`` and ``steps_per_second``.
@@ -136,6 +141,7 @@ def train_vector(configs: list[Config], root: str | Path, names: list[str], *,
     check_vector_memory(base, len(configs), spec.obs_dim, spec.act_dim, available_memory())
     ts = train_step_for(base, spec.obs_dim, spec.act_dim, dtype)
     run_dirs = [root / n for n in names]
+    parts = _parts(names, root, resume, max_runs)
     with contextlib.ExitStack() as stack:  # the locks, held to the last file; the env
         for run_dir in run_dirs:
             stack.enter_context(lock_run_dir(run_dir, create=not resume))
@@ -147,22 +153,46 @@ def train_vector(configs: list[Config], root: str | Path, names: list[str], *,
             for run_dir in run_dirs:
                 prepare_run_dir(run_dir, overwrite)
         step = start[3] if start else 0
-        for run_dir, config, name in zip(run_dirs, configs, names, strict=True):
-            write_config(run_dir, config)
-            write_batch(run_dir, name, membership(configs, names), step)
+        for part in parts:
+            runs, devices = membership(configs[part], names[part]), _devices(part)
+            for run_dir, config, name in zip(run_dirs[part], configs[part], names[part], strict=True):
+                write_config(run_dir, config)
+                write_batch(run_dir, name, runs, step, devices=devices)
         if manifest:
-            write_atomic(root / MANIFEST, json.dumps({"runs": names, "vector": vector}, indent=2) + "\n")
+            write_atomic(root / MANIFEST, json.dumps(
+                {"runs": names, "vector": vector, "chunks": [names[p] for p in parts]}, indent=2) + "\n")
         if skipped and not quiet:
             print(f"leaving out the runs that diverged: {', '.join(skipped)}", file=sys.stderr)
         if progress is None:
             progress = sys.stderr.isatty() and not quiet
-        runs = VectorRuns(configs, names, run_dirs, root, ts, spec, envs, quiet, track,
-                          runs_sharding(len(configs)))
+        runs = VectorRuns(configs, names, run_dirs, root, ts, spec, envs, quiet, track, parts)
         if start is None:
             runs.begin(_init_states(ts, configs, dtype), obs)
         else:
             runs.resume_from(*start)
         return runs.train(Progress(base.total_steps, progress, step))
+
+
+def _parts(names: list[str], root: Path, resume: bool, max_runs: int | None) -> list[slice]:
+    """The batch's chunks as consecutive slices of its runs: on ``resume``, those
+    ``vector.json`` recorded (a batch written before chunking is one chunk); else
+    ``batch_chunks.chunks`` over the host devices."""
+    if not resume:
+        size = default_max_runs(len(names)) if max_runs is None else max_runs
+        return chunks(len(names), len(jax.devices()), size)
+    recorded = None
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        recorded = json.loads((root / MANIFEST).read_text())["chunks"]
+    groups = resumed_groups(names, recorded)
+    if any(g != list(range(g[0], g[-1] + 1)) for g in groups):  # not consecutive: one chunk
+        return [slice(0, len(names))]
+    return [slice(g[0], g[-1] + 1) for g in groups]
+
+
+def _devices(part: slice) -> int:
+    """The devices a chunk's runs axis is sharded over (``runs_sharding``)."""
+    sharding = runs_sharding(part.stop - part.start)
+    return 1 if sharding is None else len(sharding.mesh.devices)
 
 
 def _init_states(ts, configs: list[Config], dtype):

@@ -1,6 +1,7 @@
 """The steps of the host vector loop (``vector_loop.train_vector``): one vector-env step
-and one jitted, vmapped train step per env step for every run, each run's records,
-evaluations, health, checkpoints and final outputs through the ``run`` package."""
+for every run and, per chunk of runs (``batch_chunks``), one jitted, vmapped train step;
+each run's records, evaluations, health, checkpoints and final outputs through the ``run``
+package."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from ddpg_jax.envs import EnvSpec, scale_action
 from ddpg_jax.envs.vector_env import final_observations
 from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
 from ddpg_jax.evaluation import evaluate
+from ddpg_jax.ondevice.scan import runs_sharding
 from ddpg_jax.run.files import write_outputs
 from ddpg_jax.run.health import ADVICE, diverged_message, divergence, write_diverged
 from ddpg_jax.run.payload import Counters, save_payload
@@ -29,20 +31,27 @@ from ddpg_jax.tracking import make_tracker
 from ddpg_jax.train_step import LOSS_FIELDS, EnvTransition, TrainStep
 
 
-def _row(tree: Any, i: int) -> Any:
+def _row(tree: Any, i: int | slice) -> Any:
     return jax.tree.map(lambda x: x[i], tree)
 
 
 class VectorRuns:
-    """The runs of one host vector batch: the stacked device state, the vector env, each
-    run's counters and files."""
+    """The runs of one host vector batch: the stacked device state of each chunk, the
+    vector env, each run's counters and files.
+
+    The chunks (``parts``, consecutive slices of the runs) advance in one vmapped call
+    each, their runs axis sharded over the host devices where it divides
+    (``runs_sharding``); a run's numbers depend on its chunk's runs only."""
 
     def __init__(self, configs: list[Config], names: list[str], run_dirs: list[Path], root: Path,
-                 ts: TrainStep, spec: EnvSpec, envs, quiet: bool, track: str | None, sharding):
+                 ts: TrainStep, spec: EnvSpec, envs, quiet: bool, track: str | None,
+                 parts: list[slice]):
         self.configs, self.base, self.names, self.run_dirs, self.root = configs, configs[0], names, run_dirs, root
         self.ts, self.spec, self.envs, self.quiet, self.track = ts, spec, envs, quiet, track
-        self.sharding, self.dtype = sharding, np.dtype(ts.agent.dtype)
-        self.step_fn = jax.jit(jax.vmap(ts.step), donate_argnums=0, out_shardings=sharding)
+        self.parts, self.dtype = parts, np.dtype(ts.agent.dtype)
+        self.shardings = [runs_sharding(p.stop - p.start) for p in parts]
+        self.chunk_of = [(k, i - p.start) for k, p in enumerate(parts) for i in range(p.start, p.stop)]
+        self.step_fns = self._per_chunk(ts.step)
         self.act = jax.jit(ts.agent.act)
         self.capturable = all(envs.call("capturable"))
         self.diverged: dict[int, str] = {}
@@ -53,16 +62,33 @@ class VectorRuns:
         self.counters = [Counters() for _ in self.configs]
         self.last_saved: list[Path | None] = [None] * len(self.configs)
         self.step, self.start_step, self.obs, self.fresh = 0, 0, np.asarray(obs), True
-        first = jax.jit(jax.vmap(self.ts.first_action), donate_argnums=0, out_shardings=self.sharding)
-        self.state, self.action, _ = first(self._placed(states), self.obs)
+        out = [first(self._placed(_row(states, p), k), self.obs[p])
+               for k, (first, p) in enumerate(zip(self._per_chunk(self.ts.first_action), self.parts))]
+        self.states, self.actions = [o[0] for o in out], [o[1] for o in out]
 
     def resume_from(self, states, actions, obs, step, counters, last_saved) -> None:
-        self.state, self.action, self.obs = self._placed(states), actions, obs
+        self.states = [self._placed(_row(states, p), k) for k, p in enumerate(self.parts)]
+        self.actions, self.obs = [actions[p] for p in self.parts], obs
         self.step, self.counters, self.last_saved, self.fresh = step, counters, list(last_saved), False
         self.start_step = step
 
-    def _placed(self, tree):
-        return tree if self.sharding is None else jax.device_put(tree, self.sharding)
+    def _per_chunk(self, fn) -> list:
+        """``fn`` vmapped and jitted for each chunk (one compilation per chunk size), its
+        first argument donated and its outputs placed as the chunk's runs are."""
+        by_size: dict[int, Any] = {}
+        for p, sharding in zip(self.parts, self.shardings, strict=True):
+            n = p.stop - p.start
+            if n not in by_size:
+                by_size[n] = jax.jit(jax.vmap(fn), donate_argnums=0, out_shardings=sharding)
+        return [by_size[p.stop - p.start] for p in self.parts]
+
+    def _placed(self, tree, k: int):
+        sharding = self.shardings[k]
+        return tree if sharding is None else jax.device_put(tree, sharding)
+
+    def action(self) -> np.ndarray:
+        """Every run's next action ``[R, act_dim]`` (waits for the chunks' calls)."""
+        return np.concatenate([np.asarray(a) for a in self.actions])
 
     def live(self) -> list[int]:
         return [i for i in range(len(self.names)) if i not in self.diverged]
@@ -80,7 +106,7 @@ class VectorRuns:
                 bar.log(f"resuming {len(self.names)} runs in {self.root} from step {self.step}")
             self.t0 = t0 = time.perf_counter()
             self.run_steps(signals, t0)
-            np.asarray(self.action)
+            self.action()
             self.timing["loop_seconds"] = time.perf_counter() - t0
             self.check_runs(self.step)
             if any(self.last_saved[i] != checkpoint_path(self.run_dirs[i] / CHECKPOINT_DIR, self.step)
@@ -103,7 +129,7 @@ class VectorRuns:
         while self.step < self.base.total_steps:
             done = self.advance()
             if self.step == start + 1:
-                np.asarray(self.action)
+                self.action()
                 self.timing["first_step_seconds"] = time.perf_counter() - t0
             if (every and self.step % every == 0) or signals.signum:
                 pending = True
@@ -120,11 +146,11 @@ class VectorRuns:
                              "state cannot be saved mid-episode); a second signal stops at once")
 
     def advance(self) -> np.ndarray:
-        """One env step of every run and one call of the vmapped train step; returns
-        ``done [R]``."""
+        """One env step of every run and one call of the vmapped train step per chunk;
+        returns ``done [R]``."""
         self.step += 1
         t, base = self.step, self.base
-        a = np.asarray(self.action)
+        a = self.action()
         sent = scale_action(a, self.spec.action_low, self.spec.action_high)
         for i in self.diverged:  # a diverged run's env steps on with a neutral action
             sent[i] = scale_action(np.zeros_like(a[i]), self.spec.action_low, self.spec.action_high)
@@ -134,12 +160,15 @@ class VectorRuns:
         d = self.dtype
         transition = EnvTransition(self.obs.astype(d), a.astype(d), reward.astype(d), final.astype(d),
                                    terminated.astype(d), truncated.astype(d))
-        self.state, self.action, losses = self.step_fn(self.state, transition, next_obs.astype(np.float32))
+        obs32 = next_obs.astype(np.float32)
+        out = [step(state, _row(transition, p), obs32[p])
+               for step, state, p in zip(self.step_fns, self.states, self.parts, strict=True)]
+        self.states, self.actions = [o[0] for o in out], [o[1] for o in out]
         self.obs = next_obs
         logged = t % base.log_every == 0
         if logged:
-            updates = np.asarray(self.state.agent.step)
-            loss = {k: np.asarray(getattr(losses, k)) for k in LOSS_FIELDS}
+            updates = np.concatenate([np.asarray(s.agent.step) for s in self.states])
+            loss = {k: np.concatenate([np.asarray(getattr(o[2], k)) for o in out]) for k in LOSS_FIELDS}
         ended = []
         for i in self.live():
             c, log = self.counters[i], self.logs[i]
@@ -165,10 +194,11 @@ class VectorRuns:
     def evaluate(self, step: int) -> None:
         """Each live run's deterministic evaluation, as its single run makes it."""
         t0 = time.perf_counter()
-        policies = self.ts.agent.policy_of(self.state.agent)
+        policies = [self.ts.agent.policy_of(s.agent) for s in self.states]
         means = []
         for i in self.live():
-            config, params = self.configs[i], _row(policies, i)
+            k, j = self.chunk_of[i]
+            config, params = self.configs[i], _row(policies[k], j)
             result = evaluate(lambda o, p=params: self.act(p, o), config.gym_id, config.eval_episodes,
                               config.eval_seed)
             self.logs[i].write("eval", step=step, **{k: v for k, v in result.items() if k != "returns"})
@@ -181,9 +211,10 @@ class VectorRuns:
 
     def check_runs(self, step: int) -> None:
         """Marks each run that went non-finite (its records stop); raises once all have."""
-        host = jax.tree.map(np.asarray, self.state)  # one read of every run (zero-copy on CPU)
+        host = [jax.tree.map(np.asarray, s) for s in self.states]  # zero-copy on CPU
         for i in self.live():
-            found = divergence(_row(host, i), step)
+            k, j = self.chunk_of[i]
+            found = divergence(_row(host[k], j), step)
             if found is None:
                 continue
             self.logs[i].flush()
@@ -207,12 +238,12 @@ class VectorRuns:
             starts = self.envs.call("snapshot", True)
             snapshots = [s if at_episode_start[i] else snapshots[i] for i, s in enumerate(starts)]
         seconds = time.perf_counter() - self.t0
-        host = jax.tree.map(np.asarray, (self.state, self.action))
+        host = [jax.tree.map(np.asarray, (s, a)) for s, a in zip(self.states, self.actions, strict=True)]
         for i in self.live():
             self.logs[i].sync()
-            c = self.counters[i]
+            c, (k, j) = self.counters[i], self.chunk_of[i]
             counters = dataclasses.replace(c, train_seconds=c.train_seconds + seconds)
-            tree = {"state": _row(host[0], i), "action": host[1][i], "obs": self.obs[i]}
+            tree = {"state": _row(host[k][0], j), "action": host[k][1][j], "obs": self.obs[i]}
             self.last_saved[i] = save_payload(self.run_dirs[i] / CHECKPOINT_DIR, self.configs[i], tree,
                                               counters, snapshots[i], self.logs[i].position())
 
@@ -224,13 +255,15 @@ class VectorRuns:
         rate = (done - 1) * runs / steady if done > 1 and steady > 0 else None
         results = []
         for i in self.live():
-            c = self.counters[i]
-            record = {**timing, "runs_in_call": runs, "aggregate_steps_per_second": rate,
+            c, part = self.counters[i], self.parts[self.chunk_of[i][0]]
+            record = {**timing, "runs_in_batch": runs, "runs_in_call": part.stop - part.start,
+                      "chunks": len(self.parts), "aggregate_steps_per_second": rate,
                       "steps_per_second": rate / runs if rate else None,
                       "loop_seconds_all_parts": c.train_seconds + timing["loop_seconds"],
                       "note": "host vector loop: all runs advance together, one vmapped call per "
-                              "env step; steps_per_second per run after the first (compiling) step, "
-                              "evaluations excluded; of the last part only when resumed"}
+                              "chunk and env step; aggregate over the batch; steps_per_second per "
+                              "run after the first (compiling) step, evaluations excluded; of the "
+                              "last part only when resumed"}
             final = write_outputs(self.run_dirs[i], c.evals[-1], c.evals, record)
             results.append({**final, "run_dir": str(self.run_dirs[i]),
                             "steps_per_second": record["steps_per_second"]})

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ddpg_jax.batch_chunks import MAX_RUNS, chunks
+from ddpg_jax.batch_chunks import MAX_RUNS, chunks, resumed_groups
 
 
 def _sizes(*args, **kw):
@@ -43,3 +43,15 @@ def test_default_and_bad_arguments():
                 {"n_runs": 2.0}, {"n_runs": True}):
         with pytest.raises(ValueError, match=r"=.* is invalid; allowed: an integer >= 1"):
             chunks(**bad)
+
+
+def test_a_resumed_batch_keeps_its_recorded_chunks_less_the_runs_left_out():
+    names = ["a", "b", "c", "d"]
+    assert resumed_groups(names, [["a", "b"], ["c", "d"]]) == [[0, 1], [2, 3]]
+    # A run left out (it diverged) leaves its chunk; a chunk left empty goes.
+    assert resumed_groups(["a", "c", "d"], [["a", "b"], ["c", "d"]]) == [[0], [1, 2]]
+    assert resumed_groups(["c", "d"], [["a", "b"], ["c", "d"]]) == [[0, 1]]
+    # No record (a batch written before chunking), a broken one, or one that misses a run:
+    # the whole batch is one chunk.
+    for recorded in (None, "ab", [], [["a", "b"]], [["a", "b"], [3]]):
+        assert resumed_groups(names, recorded) == [[0, 1, 2, 3]], recorded

@@ -157,6 +157,18 @@ def _exactly_once(trained: list[list[int]], study, trials: int) -> None:
 
 
 @pytest.mark.slow
+def test_auto_trains_on_the_device_exactly_the_configs_with_a_jax_environment():
+    from ddpg_jax.config import Config
+    from ddpg_jax.envs import JAX_ENVS
+    from ddpg_jax.sweep.worker import _on_device
+
+    assert _on_device(Config()) and _on_device(Config(env_id="MountainCarContinuous-v0"))
+    assert _on_device(Config(pixels=True))  # Pendulum's frames are drawn in JAX
+    assert not _on_device(Config(env_id="BipedalWalker-v3"))
+    assert not _on_device(Config(env_id="MountainCarContinuous-v0", pixels=True))  # no JAX frames
+    assert _on_device(Config(env_id="HalfCheetah-v5")) == ("HalfCheetah-v5" in JAX_ENVS)
+
+
 def test_two_workers_on_sqlite_finish_every_trial_exactly_once(tmp_path):
     _, trained, _ = _two_workers(tmp_path, [])
     _exactly_once(trained, _study(f"sqlite:///{tmp_path / 'out' / 'study.db'}", "grid"), 6)

@@ -139,6 +139,32 @@ def test_resume_of_a_batch_is_bitwise_and_a_diverged_run_stops_alone(tmp_path):
     assert json.loads((tmp_path / "wild" / wild_names[0] / "eval.json").read_text())["step"] == 120
 
 
+@pytest.mark.slow
+def test_a_batch_advances_in_chunks_each_its_own_batch_and_resumes_in_them(tmp_path):
+    base = CASES[EARLY_ID].replace(checkpoint_every=60)
+    configs, names = combinations(base, [0, 1, 2], {})
+    alone = {n: ("first" if i < 2 else "last") for i, n in enumerate(names)}
+    train_vector(configs[:2], tmp_path / "first", names[:2], quiet=True)
+    train_vector(configs[2:], tmp_path / "last", names[2:], quiet=True)
+    part = [c.replace(total_steps=60) for c in configs]
+    train_vector(part, tmp_path / "chunked", names, quiet=True, max_runs=2)
+    assert json.loads((tmp_path / "chunked" / "vector.json").read_text())["chunks"] == [names[:2], names[2:]]
+    again, _, _ = resume_vector(tmp_path / "chunked", total_steps=120)
+    train_vector(again, tmp_path / "chunked", names, resume=True, quiet=True)  # the recorded chunks
+    for name in names:
+        got, want = tmp_path / "chunked" / name, tmp_path / alone[name] / name
+        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
+            assert (got / f).read_bytes() == (want / f).read_bytes(), (name, f)
+        a, b = _final_arrays(got), _final_arrays(want)
+        assert all(np.array_equal(a[k], b[k]) for k in b if k != "__header__"), name
+        batch = json.loads((got / "batch.json").read_text())
+        assert [r["name"] for r in batch["runs"]] == (names[:2] if alone[name] == "first" else names[2:])
+        assert "resumed" not in batch  # the resume kept the chunks: its membership is unchanged
+        timing = json.loads((got / "timing.json").read_text())
+        assert (timing["runs_in_call"], timing["runs_in_batch"], timing["chunks"]) == (
+            2 if alone[name] == "first" else 1, 3, 2)
+
+
 def test_too_many_runs_for_memory_are_refused_naming_the_field():
     config = Config(buffer_size=1_000_000)  # 40 MB of Pendulum's transitions a run
     with pytest.raises(ValueError, match=r"^buffer_size=1000000 is invalid for 128 runs in one "

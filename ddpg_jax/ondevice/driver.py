@@ -31,7 +31,7 @@ from typing import Any
 import jax
 
 from ddpg_jax.atomic import write_atomic
-from ddpg_jax.batch_chunks import MAX_RUNS, chunks
+from ddpg_jax.batch_chunks import chunks, resumed_groups
 from ddpg_jax.checkpoint import CheckpointError
 from ddpg_jax.config import Config
 from ddpg_jax.console import Progress
@@ -40,7 +40,7 @@ from ddpg_jax.hyperparams import check_same_structure
 from ddpg_jax.ondevice.batch import check_memory, membership, stacked_hyperparams
 from ddpg_jax.ondevice.batch_loop import BatchLoop, Shared
 from ddpg_jax.ondevice.chunk_loop import train_chunks
-from ddpg_jax.ondevice.scan import make_runner
+from ddpg_jax.ondevice.scan import default_max_runs, make_runner
 from ddpg_jax.resources import available_memory
 from ddpg_jax.run.files import read_config
 from ddpg_jax.run.health import read_diverged
@@ -143,24 +143,16 @@ def train_runs(configs: list[Config], root: str | Path, names: list[str], *, ove
                             resume, quiet, on_segment, root)
 
 
-def default_max_runs(n_runs: int) -> int:
-    """``MAX_RUNS`` on a CPU; the whole batch elsewhere (a GPU gains from every run)."""
-    return MAX_RUNS if jax.default_backend() == "cpu" else n_runs
-
-
 def _chunk_groups(n_runs: int, names: list[str], root: Path, resume: bool,
                   max_runs: int | None) -> list[list[int]]:
     """The batch's chunks as lists of run indices: on ``resume``, those ``ondevice.json``
     recorded (a batch written before chunking was one chunk); else ``chunks`` over the
     devices."""
     if resume:
+        recorded = None
         with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
             recorded = json.loads((root / MANIFEST).read_text())["chunks"]
-            index = {name: i for i, name in enumerate(names)}
-            groups = [[index[n] for n in group] for group in recorded]
-            if sorted(i for g in groups for i in g) == list(range(n_runs)):
-                return groups
-        return [list(range(n_runs))]
+        return resumed_groups(names, recorded)
     size = default_max_runs(n_runs) if max_runs is None else max_runs
     return [list(range(n_runs))[s] for s in chunks(n_runs, len(jax.devices()), size)]
 

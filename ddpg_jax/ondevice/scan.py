@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ddpg_jax.batch_chunks import MAX_RUNS
 from ddpg_jax.config import Config
 from ddpg_jax.envs import JAX_ENVS, JaxEnv, make_jax_env
 from ddpg_jax.envs.perturbed import config_training_env
@@ -298,6 +299,12 @@ def runs_sharding(runs: int) -> NamedSharding | None:
     if len(devices) < 2 or runs % len(devices):
         return None
     return NamedSharding(Mesh(np.asarray(devices), ("runs",)), PartitionSpec("runs"))
+
+
+def default_max_runs(n_runs: int) -> int:
+    """The most runs of one vmapped call: ``batch_chunks.MAX_RUNS`` on a CPU, the whole
+    batch elsewhere (a GPU gains from every run)."""
+    return MAX_RUNS if jax.default_backend() == "cpu" else n_runs
 
 
 def seed_keys(seeds) -> jax.Array:

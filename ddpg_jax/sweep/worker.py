@@ -273,10 +273,12 @@ class Worker:
 
 
 def _on_device(config: Config) -> bool:
+    """Whether ``config``'s environment (its frames, for a pixel config) has a JAX version,
+    so ``loop = "auto"`` trains its trials on the device."""
     from ddpg_jax.ondevice.scan import check_env
 
     try:
-        check_env(config.env_id)
+        check_env(config.env_id, config.pixels)
     except ValueError:
         return False
     return True

@@ -5,7 +5,8 @@ of two cores does without it), in interleaved rounds.
 
 Usage:
     python experiments/bench/host_vector.py [--env-id Pendulum-v1] [--seeds 8]
-        [--total-steps 3000] [--rounds 2] [--vector sync,async] [--out FILE.json]
+        [--total-steps 3000] [--rounds 2] [--vector sync,async] [--eval-episodes 10]
+        [--out FILE.json]
 
 Each round runs every variant once, in turn. A variant's figure is its aggregate env
 steps/s, N x total_steps over the wall-clock time of its processes from start to exit
@@ -40,9 +41,14 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "experiments" / "bench" / "results"
 
 
+EVAL_EPISODES = 10  # the final evaluation's episodes (the default config's)
+_FINAL_EVAL = [EVAL_EPISODES]  # as --eval-episodes sets it
+
+
 def _train(extra: list[str], run_dir: Path, total_steps: int, env_id: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "ddpg_jax.cli", "train", "--env-id", env_id, "--total-steps",
-           str(total_steps), "--eval-every", "0", "--no-progress", "--run-dir", str(run_dir), *extra]
+           str(total_steps), "--eval-every", "0", "--eval-episodes", str(_FINAL_EVAL[0]),
+           "--no-progress", "--run-dir", str(run_dir), *extra]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -95,8 +101,11 @@ def main() -> None:
     parser.add_argument("--total-steps", type=int, default=3000)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--vector", default="sync", help="comma list of sync, async")
+    parser.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES,
+                        help="the final evaluation's episodes, on both sides")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    _FINAL_EVAL[0] = args.eval_episodes
     modes = args.vector.split(",")
     rounds: list[dict] = []
     for r in range(args.rounds):
@@ -118,7 +127,9 @@ def main() -> None:
         print(f"| {n} | {m['wall_seconds']:.0f} | {m['aggregate']:.0f} | {m['aggregate'] / base['aggregate']:.2f}x "
               f"| {m['loop_aggregate']:.0f} | {m['loop_aggregate'] / base['loop_aggregate']:.2f}x "
               f"| {m['steps_per_cpu_second']:.0f} | {m['steps_per_cpu_second'] / base['steps_per_cpu_second']:.2f}x |")
-    result = {"env_id": args.env_id, "seeds": args.seeds, "total_steps": args.total_steps,
+    result = {"command": "python experiments/bench/host_vector.py " + " ".join(sys.argv[1:]),
+              "env_id": args.env_id, "seeds": args.seeds, "total_steps": args.total_steps,
+              "eval_episodes": args.eval_episodes,
               "rounds": rounds, "median": median, "machine": platform.processor() or platform.machine(),
               "cpus": os.cpu_count(), "load_average_at_end": os.getloadavg()}
     out = args.out or RESULTS / f"host_vector_{args.env_id}.json"
