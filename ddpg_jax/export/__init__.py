@@ -71,21 +71,9 @@ def run_config(run_dir: Path, fmt: str):
       ValueError: not a run directory, no checkpoint at the run's ``total_steps``, a pixel
         run, or a batch-norm actor as TorchScript.
     """
-    from ddpg_jax.checkpoint import list_checkpoints
-    from ddpg_jax.config import Config
-    from ddpg_jax.run.rundir import CHECKPOINT_DIR
+    from ddpg_jax.run.rundir import final_checkpoint
 
-    if not (run_dir / "config.json").is_file():
-        raise _allowed("run_dir", str(run_dir), "a run directory written by `ddpg-jax train` "
-                       "(this one holds no config.json)")
-    config = Config.from_file(run_dir / "config.json")
-    found = list_checkpoints(run_dir / CHECKPOINT_DIR)
-    newest = f"its newest is at step {found[-1][0]}" if found else "it holds none"
-    if not found or found[-1][0] != config.total_steps:
-        raise ValueError(
-            f"run_dir={str(run_dir)!r} has no final checkpoint ({CHECKPOINT_DIR}/step-*.npz at "
-            f"total_steps={config.total_steps}; {newest}); allowed: a run that finished "
-            f"training (ddpg-jax train --resume {str(run_dir)!r} finishes it)")
+    config, _ = final_checkpoint(run_dir)
     if config.pixels:
         raise _allowed("pixels", True, "a run with pixels=false (a pixel run's convolutional "
                        "encoder is not exported)")

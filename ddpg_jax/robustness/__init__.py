@@ -24,30 +24,6 @@ from ddpg_jax.robustness.report import FILES, summarize, table_text, write_outpu
 __all__ = ["DEFAULT_SWEEPS", "FILES", "Grid", "default_out", "evaluate_robustness", "make_grid", "table_text"]
 
 
-def final_checkpoint(run_dir: Path) -> tuple[Any, Path]:
-    """The run's config and its checkpoint at ``total_steps``.
-
-    Raises:
-      ValueError: not a run directory, or no checkpoint at ``total_steps``.
-    """
-    from ddpg_jax.checkpoint import list_checkpoints
-    from ddpg_jax.config import Config
-    from ddpg_jax.run.rundir import CHECKPOINT_DIR
-
-    if not (run_dir / "config.json").is_file():
-        raise ValueError(f"run_dir={str(run_dir)!r} is invalid; allowed: a run directory written "
-                         "by `ddpg-jax train` (this one holds no config.json)")
-    config = Config.from_file(run_dir / "config.json")
-    found = list_checkpoints(run_dir / CHECKPOINT_DIR)
-    newest = f"its newest is at step {found[-1][0]}" if found else "it holds none"
-    if not found or found[-1][0] != config.total_steps:
-        raise ValueError(
-            f"run_dir={str(run_dir)!r} has no final checkpoint ({CHECKPOINT_DIR}/step-*.npz at "
-            f"total_steps={config.total_steps}; {newest}); allowed: a run that finished "
-            f"training (ddpg-jax train --resume {str(run_dir)!r} finishes it)")
-    return config, found[-1][1]
-
-
 def default_out(run_dirs: list[Path]) -> Path:
     """``RUN_DIR/robustness`` for one run; ``robustness`` beside the first run for several."""
     first = Path(run_dirs[0]).resolve()
@@ -55,6 +31,8 @@ def default_out(run_dirs: list[Path]) -> Path:
 
 
 def _check_runs(run_dirs: list[Path], episodes: int | None, gymnasium: bool):
+    from ddpg_jax.run.rundir import final_checkpoint
+
     configs = [final_checkpoint(Path(d)) for d in run_dirs]
     env_ids = {c.gym_id for c, _ in configs}
     if len(env_ids) > 1:

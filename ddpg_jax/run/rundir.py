@@ -115,3 +115,28 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool) -> Path:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
     return run_dir
+
+
+def final_checkpoint(run_dir: Path) -> tuple[Config, Path]:
+    """A finished run's config and its checkpoint at ``total_steps`` (for the commands that
+    take a trained policy: ``robustness``, ``export``); reads only ``config.json`` and the
+    checkpoints' names.
+
+    Raises:
+      ValueError: not a run directory, or no checkpoint at ``total_steps``.
+    """
+    from ddpg_jax.checkpoint import list_checkpoints
+
+    if not (run_dir / "config.json").is_file():
+        raise ValueError(f"run_dir={str(run_dir)!r} is invalid; allowed: a run directory written "
+                         "by `ddpg-jax train` (this one holds no config.json)")
+    config = Config.from_file(run_dir / "config.json")
+    found = list_checkpoints(run_dir / CHECKPOINT_DIR)
+    newest = f"its newest is at step {found[-1][0]}" if found else "it holds none"
+    if not found or found[-1][0] != config.total_steps:
+        raise ValueError(
+            f"run_dir={str(run_dir)!r} has no final checkpoint ({CHECKPOINT_DIR}/step-*.npz at "
+            f"total_steps={config.total_steps}; {newest}); allowed: a run that finished "
+            f"training (ddpg-jax train --resume {str(run_dir)!r} finishes it)")
+    return config, found[-1][1]
+
