@@ -163,7 +163,8 @@ def _copy(tree: Any) -> Any:
 SHIFT_KEY_STREAM = 7
 
 
-def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Agent:
+def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32,
+               matmul_convs: bool = False) -> Agent:
     """Builds the DDPG functions for one observation and action size.
 
     The stabilising switches of ``config`` (critic dropout and layer norm, batch norm,
@@ -176,11 +177,13 @@ def make_agent(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32) ->
       obs_dim: size of a flat observation.
       act_dim: size of a flat action.
       dtype: parameter dtype (float64 needs ``jax_enable_x64``, for parity checks).
+      matmul_convs: a pixel encoder's convolutions as matmuls (``networks.MatmulConv``),
+        for a step that runs inside ``lax.scan`` on a CPU.
     """
     nets = make_networks(obs_dim, act_dim, config.hidden_sizes,
                          critic_layer_norm=config.critic_layer_norm,
                          critic_dropout=config.critic_dropout, batch_norm=config.batch_norm,
-                         encoder=Encoder(SIZE, FRAMES) if config.pixels else None)
+                         encoder=Encoder(SIZE, FRAMES, matmul_convs=matmul_convs) if config.pixels else None)
     defaults = hyperparams_of(config, dtype)
     critics = Ensemble(config.num_critics)
     delay, batch_norm, pixels = config.policy_delay, config.batch_norm, config.pixels

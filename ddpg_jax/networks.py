@@ -89,22 +89,60 @@ def _batch_norm(name: str, train: bool, dtype) -> nn.BatchNorm:
                         use_fast_variance=False, dtype=dtype, param_dtype=dtype, name=name)
 
 
+def image_patches(x: jax.Array, kernel: int, stride: int) -> jax.Array:
+    """``[N, H, W, C]`` -> ``[N, Ho, Wo, kernel * kernel * C]``: each VALID window of a
+    ``kernel`` x ``kernel`` convolution with ``stride``, flattened in the kernel's
+    ``(row, column, channel)`` order, made of strided slices only."""
+    n, h, w, c = x.shape
+    ho, wo = (h - kernel) // stride + 1, (w - kernel) // stride + 1
+    cols = [jax.lax.slice(x, (0, i, j, 0), (n, i + stride * (ho - 1) + 1, j + stride * (wo - 1) + 1, c),
+                          (1, stride, stride, 1)) for i in range(kernel) for j in range(kernel)]
+    return jnp.stack(cols, axis=3).reshape(n, ho, wo, kernel * kernel * c)
+
+
+class MatmulConv(nn.Module):
+    """A VALID convolution as a matmul over ``image_patches``, with ``nn.Conv``'s
+    parameters (``kernel [k, k, in, out]``, ``bias [out]``), initialisation and result up
+    to float rounding.
+
+    It exists for XLA's CPU backend, where a convolution and its gradients inside a
+    while loop (``lax.scan``) run far slower than the same ops at the top level of a
+    program (jax-ml/jax#12868; docs/benchmarks.md, "Pixel Pendulum"), while matmuls do
+    not; the on-device loop's step is such a loop body."""
+
+    features: int
+    kernel_size: int
+    stride: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        shape = (self.kernel_size, self.kernel_size, x.shape[-1], self.features)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), shape, x.dtype)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), x.dtype)
+        cols = image_patches(x, self.kernel_size, self.stride)
+        return cols @ kernel.reshape(-1, self.features) + bias
+
+
 class Encoder(nn.Module):
     """The pixel encoder (the DQN/DrQ torso): ``[..., size * size * frames]`` flat images
     -> convolutions 32-8/4, 64-4/2, 64-3/1 (ReLU, no padding) -> dense -> tanh features
-    ``[..., features]``. Layers ``conv1..conv3`` and ``fc``."""
+    ``[..., features]``. Layers ``conv1..conv3`` and ``fc``. ``matmul_convs``: the
+    convolutions as ``MatmulConv`` (same parameters; the on-device loop's choice)."""
 
     size: int
     frames: int
     features: int = 50
+    matmul_convs: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         lead = x.shape[:-1]
         x = x.reshape((-1, self.size, self.size, self.frames))
         for i, (width, kernel, stride) in enumerate(((32, 8, 4), (64, 4, 2), (64, 3, 1))):
-            x = nn.relu(nn.Conv(width, (kernel, kernel), strides=stride, padding="VALID",
-                                dtype=x.dtype, param_dtype=x.dtype, name=f"conv{i + 1}")(x))
+            conv = (MatmulConv(width, kernel, stride, name=f"conv{i + 1}") if self.matmul_convs else
+                    nn.Conv(width, (kernel, kernel), strides=stride, padding="VALID", dtype=x.dtype,
+                            param_dtype=x.dtype, name=f"conv{i + 1}"))
+            x = nn.relu(conv(x))
         x = Linear(self.features, name="fc")(x.reshape((x.shape[0], -1)))
         return jnp.tanh(x).reshape((*lead, self.features))
 

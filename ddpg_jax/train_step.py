@@ -288,7 +288,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
 
 
 def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32,
-                   demo_size: int = 0) -> TrainStep:
+                   demo_size: int = 0, matmul_convs: bool = False) -> TrainStep:
     """The train step the config describes: ``make_agent``, ``make_buffer`` and
     ``make_noise`` of ``config``, for one environment's sizes.
 
@@ -298,8 +298,9 @@ def train_step_for(config: Config, obs_dim: int, act_dim: int, dtype=jnp.float32
       act_dim: size of a flat action.
       dtype: float dtype of parameters, buffer and noise (float64 needs ``jax_enable_x64``).
       demo_size: the buffer's slots kept for demonstrations (``TrainStep.load_demos``).
+      matmul_convs: a pixel encoder's convolutions as matmuls (``agent.make_agent``).
     """
-    agent = make_agent(config, obs_dim, act_dim, dtype)
+    agent = make_agent(config, obs_dim, act_dim, dtype, matmul_convs)
     return make_train_step(agent, make_buffer(config, dtype, demo_size), make_noise(config, act_dim),
                            config)
 

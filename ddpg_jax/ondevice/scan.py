@@ -187,7 +187,9 @@ def make_runner(config: Config, env: JaxEnv | None = None, dtype: Any = jnp.floa
         check_env(config.env_id, config.pixels)
         env = config_training_env(config, dtype)  # its own, unless randomize or train_* are on
     spec = env.spec
-    ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype)
+    # On a CPU a convolution inside the scan is far slower than a matmul (MatmulConv).
+    ts = train_step_for(config, spec.obs_dim, spec.act_dim, dtype,
+                        matmul_convs=jax.default_backend() == "cpu")
     scale = _scaler(spec, dtype)
 
     def reset(env_key):
