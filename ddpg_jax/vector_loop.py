@@ -165,7 +165,8 @@ def train_vector(configs: list[Config], root: str | Path, names: list[str], *,
             print(f"leaving out the runs that diverged: {', '.join(skipped)}", file=sys.stderr)
         if progress is None:
             progress = sys.stderr.isatty() and not quiet
-        runs = VectorRuns(configs, names, run_dirs, root, ts, spec, envs, quiet, track, parts)
+        runs = VectorRuns(configs, names, run_dirs, root, ts, spec, envs, quiet, track, parts,
+                          [runs_sharding(p.stop - p.start) for p in parts])
         if start is None:
             runs.begin(_init_states(ts, configs, dtype), obs)
         else:

@@ -21,7 +21,6 @@ from ddpg_jax.envs import EnvSpec, scale_action
 from ddpg_jax.envs.vector_env import final_observations
 from ddpg_jax.errors import TrainingDiverged, TrainingInterrupted
 from ddpg_jax.evaluation import evaluate
-from ddpg_jax.ondevice.scan import runs_sharding
 from ddpg_jax.run.files import write_outputs
 from ddpg_jax.run.health import ADVICE, diverged_message, divergence, write_diverged
 from ddpg_jax.run.payload import Counters, save_payload
@@ -41,15 +40,16 @@ class VectorRuns:
 
     The chunks (``parts``, consecutive slices of the runs) advance in one vmapped call
     each, their runs axis sharded over the host devices where it divides
-    (``runs_sharding``); a run's numbers depend on its chunk's runs only."""
+    (``shardings``, ``ondevice.scan.runs_sharding`` of each); a run's numbers depend on
+    its chunk's runs only."""
 
     def __init__(self, configs: list[Config], names: list[str], run_dirs: list[Path], root: Path,
                  ts: TrainStep, spec: EnvSpec, envs, quiet: bool, track: str | None,
-                 parts: list[slice]):
+                 parts: list[slice], shardings: list):
         self.configs, self.base, self.names, self.run_dirs, self.root = configs, configs[0], names, run_dirs, root
         self.ts, self.spec, self.envs, self.quiet, self.track = ts, spec, envs, quiet, track
         self.parts, self.dtype = parts, np.dtype(ts.agent.dtype)
-        self.shardings = [runs_sharding(p.stop - p.start) for p in parts]
+        self.shardings = shardings  # each chunk's runs axis over the host devices, or None
         self.chunk_of = [(k, i - p.start) for k, p in enumerate(parts) for i in range(p.start, p.stop)]
         self.step_fns = self._per_chunk(ts.step)
         self.act = jax.jit(ts.agent.act)
