@@ -1,19 +1,24 @@
-"""The on-device loop beyond Pendulum: one batch of seeds per row, each row one command of
-``ddpg-jax train --on-device``, summarized with the IQM and a 95% bootstrap CI over seeds.
+"""Rows of seeds beyond Pendulum, each row one batch in one command (``ddpg-jax train
+--seeds``, on the device loop or the host vector loop), summarized with the IQM and a 95%
+bootstrap CI over seeds.
 
 Usage:
-    python experiments/envs/device_rows.py run ROW [ROW ...]   # train (or resume) the rows
-    python experiments/envs/device_rows.py summarize [ROW ...] # from what exists so far
+    python experiments/envs/rows.py run ROW [ROW ...]   # train (or resume) the rows
+    python experiments/envs/rows.py summarize [ROW ...] # from what exists so far
 
-Rows (``ROWS``): ``idp`` (InvertedDoublePendulum-v5 through MJX, 8 seeds, 100 000 steps,
-steps to 9 000), ``halfcheetah`` (HalfCheetah-v5 through MJX, 4 seeds, 200 000 steps),
-``pixels`` and ``pixels_drq`` (Pendulum from frames drawn in JAX, 4 seeds, 50 000 steps,
-without and with DrQ's random shift). ``run`` resumes a row whose batch exists
-(``--resume``), so a row stopped at a checkpoint goes on where it was. The run
-directories are experiments/envs/runs/device/ROW (not committed); ``summarize`` writes
-experiments/envs/device/ROW/: ``summary.json`` (each seed's evaluation curve and the
-first evaluation at or above the row's threshold), ``table.md`` and ``curves.png``. A row
-still training is summarized from the evaluations it has so far, and says how far.
+Rows (``ROWS``), on the device loop (``--on-device``): ``idp`` (InvertedDoublePendulum-v5
+through MJX, 8 seeds, 100 000 steps, steps to 9 000), ``halfcheetah`` (HalfCheetah-v5
+through MJX, 4 seeds, 200 000 steps), ``pixels`` and ``pixels_drq`` (Pendulum from frames
+drawn in JAX, 4 seeds, 50 000 steps, without and with DrQ's random shift). On the host
+vector loop (Gymnasium's environments): ``halfcheetah_host`` (HalfCheetah-v5, DDPG's
+defaults, 4 seeds, 300 000 steps), ``halfcheetah_td3_host`` (the same with TD3's three
+switches) and ``bipedal_td3_host`` (BipedalWalker-v3 with TD3's switches, 3 seeds).
+``run`` resumes a row whose batch exists (``--resume``), so a row stopped at a checkpoint
+goes on where it was. The run directories are experiments/envs/runs/LOOP/DIR (not
+committed); ``summarize`` writes experiments/envs/LOOP/DIR/: ``summary.json`` (each seed's
+evaluation curve and the first evaluation at or above the row's threshold), ``table.md``
+and ``curves.png``. A row still training is summarized from the evaluations it has so far,
+and says how far.
 """
 
 from __future__ import annotations
@@ -31,31 +36,48 @@ from ddpg_jax.runlog import read_metrics
 from ddpg_jax.stats import bootstrap_ci, iqm, iqm_curve_band
 
 HERE = Path(__file__).parent
-RUNS = HERE / "runs" / "device"
-OUT = HERE / "device"
-ROWS = {  # name -> config, seeds, threshold (steps to it per seed), flags over the config
-    "idp": {"config": "idp.toml", "seeds": "0-7", "threshold": 9000.0, "flags": []},
-    "halfcheetah": {"config": "halfcheetah.toml", "seeds": "0-3", "threshold": 3000.0,
-                    "flags": ["--total-steps", "200000"]},
-    "pixels": {"config": "pendulum_pixels_device.toml", "seeds": "0-3", "threshold": -200.0,
-               "flags": []},
-    "pixels_drq": {"config": "pendulum_pixels_device.toml", "seeds": "0-3", "threshold": -200.0,
-                   "flags": ["--pixel-shift", "4"]},
+TD3 = ["--twin-critics", "--target-policy-noise", "0.2", "--target-noise-clip", "0.5", "--policy-delay", "2"]
+# name -> loop, run directory name, config, seeds, threshold (steps to it per seed), flags over the config
+ROWS = {
+    "idp": {"loop": "device", "dir": "idp", "config": "idp.toml", "seeds": "0-7", "threshold": 9000.0,
+            "flags": []},
+    "halfcheetah": {"loop": "device", "dir": "halfcheetah", "config": "halfcheetah.toml", "seeds": "0-3",
+                    "threshold": 3000.0, "flags": ["--total-steps", "200000"]},
+    "pixels": {"loop": "device", "dir": "pixels", "config": "pendulum_pixels_device.toml", "seeds": "0-3",
+               "threshold": -200.0, "flags": []},
+    "pixels_drq": {"loop": "device", "dir": "pixels_drq", "config": "pendulum_pixels_device.toml",
+                   "seeds": "0-3", "threshold": -200.0, "flags": ["--pixel-shift", "4"]},
+    "halfcheetah_host": {"loop": "host", "dir": "halfcheetah", "config": "halfcheetah.toml", "seeds": "0-3",
+                         "threshold": 3000.0, "flags": []},
+    "halfcheetah_td3_host": {"loop": "host", "dir": "halfcheetah_td3", "config": "halfcheetah.toml",
+                             "seeds": "0-3", "threshold": 3000.0, "flags": TD3},
+    "bipedal_td3_host": {"loop": "host", "dir": "bipedal_td3", "config": "bipedal_td3.toml", "seeds": "0-2",
+                         "threshold": 300.0, "flags": ["--total-steps", "1000000"]},
 }
+MANIFEST = {"device": "ondevice.json", "host": "vector.json"}
+
+
+def run_dir(row: str) -> str:
+    spec = ROWS[row]
+    return f"experiments/envs/runs/{spec['loop']}/{spec['dir']}"
+
+
+def loop_flags(row: str) -> list[str]:
+    return ["--on-device"] if ROWS[row]["loop"] == "device" else []
 
 
 def command(row: str) -> list[str]:
     spec = ROWS[row]
-    return ["ddpg-jax", "train", "--on-device", "--config", f"experiments/envs/{spec['config']}",
-            "--seeds", spec["seeds"], "--run-dir", f"experiments/envs/runs/device/{row}",
-            "--no-progress", *spec["flags"]]
+    return ["ddpg-jax", "train", *loop_flags(row), "--config", f"experiments/envs/{spec['config']}",
+            "--seeds", spec["seeds"], "--run-dir", run_dir(row), "--no-progress", *spec["flags"]]
 
 
 def seed_dirs(row: str) -> list[Path]:
-    manifest = RUNS / row / "ondevice.json"
+    root = HERE.parent.parent / run_dir(row)
+    manifest = root / MANIFEST[ROWS[row]["loop"]]
     if not manifest.exists():
         return []
-    return [RUNS / row / name for name in json.loads(manifest.read_text())["runs"]]
+    return [root / name for name in json.loads(manifest.read_text())["runs"]]
 
 
 def run(rows: list[str]) -> None:
@@ -64,8 +86,8 @@ def run(rows: list[str]) -> None:
         if dirs and all((d / "eval.json").exists() for d in dirs):
             print(f"{row}: done already", flush=True)
             continue
-        cmd = (["ddpg-jax", "train", "--on-device", "--resume", f"experiments/envs/runs/device/{row}",
-                "--no-progress"] if dirs else command(row))
+        cmd = (["ddpg-jax", "train", *loop_flags(row), "--resume", run_dir(row), "--no-progress"]
+               if dirs else command(row))
         print(f"{row}: {shlex.join(cmd)}", flush=True)
         t0 = time.perf_counter()
         code = subprocess.call([sys.executable, "-m", "ddpg_jax.cli", *cmd[1:]])
@@ -151,7 +173,7 @@ def plot(row: str, r: dict, path: Path) -> None:
     ax.fill_between(steps, lo, hi, color="C0", alpha=0.2)
     ax.axhline(r["threshold"], color="gray", ls="--", lw=0.8, label=f"threshold {r['threshold']:g}")
     ax.set(xlabel="environment steps", ylabel="deterministic evaluation return",
-           title=f"{row}: on-device loop" + ("" if r["finished"] else f" (at {r['steps_so_far']} steps)"))
+           title=f"{row}: {ROWS[row]['loop']} loop" + ("" if r["finished"] else f" (at {r['steps_so_far']} steps)"))
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
@@ -165,7 +187,7 @@ def summarize(rows: list[str]) -> None:
         if r is None:
             print(f"{row}: no runs yet")
             continue
-        out = OUT / row
+        out = HERE / ROWS[row]["loop"] / ROWS[row]["dir"]
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(r, indent=1) + "\n")
         text = table(row, r)
