@@ -3,7 +3,7 @@ types, unknown keys), from a dict, a TOML file and the command line. Every case 
 trains or ends with one line naming the field; none ends in a traceback from inside JAX
 or Gymnasium.
 
-Covers: ddpg_jax/config.py, ddpg_jax/config_text.py
+Covers: ddpg_jax/config.py, ddpg_jax/config_checks.py, ddpg_jax/config_text.py
 """
 
 import dataclasses
