@@ -170,6 +170,27 @@ def stored(transition: EnvTransition, dtype, bootstrap_on_truncation: bool) -> T
     )
 
 
+RUNS_AXIS = "runs"
+"""The axis name the batched loops give ``vmap`` over their runs (``shared_over_runs``)."""
+
+
+def shared_over_runs(flag: jax.Array) -> jax.Array:
+    """``flag`` as one value for all runs, where the step is vmapped over ``RUNS_AXIS``
+    (else ``flag`` itself).
+
+    The runs of a batch step in lockstep with one learning schedule, so whether they can
+    learn is the same for all of them. Computed per run, the flag is batched and ``vmap``
+    turns the update's ``lax.cond`` into a select of both branches: every warm-up step
+    then pays for an update, and XLA fuses the replay write into the batch's gather and
+    copies whole buffer fields each step to keep the old values. Unbatched, the
+    conditional stays.
+    """
+    try:
+        return jax.lax.pmin(flag.astype(jnp.int32), RUNS_AXIS) > 0
+    except NameError:  # not vmapped over RUNS_AXIS
+        return flag
+
+
 def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) -> TrainStep:
     """Builds the fused train step from its parts.
 
@@ -236,6 +257,7 @@ def make_train_step(agent: Agent, buffer: Buffer, noise: Noise, config: Config) 
 
     def learn_or_skip(can_learn, key, agent_state: AgentState, buffer_state, hyper):
         if not select_learning:
+            can_learn = shared_over_runs(can_learn)
             return jax.lax.cond(can_learn, update_branch, skip, key, agent_state, buffer_state, hyper)
         # XLA's CPU backend runs the convolutions of a pixel encoder several times slower
         # inside a conditional than outside one, so with pixels the

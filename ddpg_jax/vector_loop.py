@@ -16,9 +16,11 @@ lists the runs for ``--resume ROOT``, which continues them bit for bit. A run wh
 loss, action or parameters go non-finite is marked (``diverged.json``) and stops; the
 others go on, and ``TrainingDiverged`` names it at the end.
 
-Checkpoints of environments whose state cannot be captured mid-episode
-(``envs.can_snapshot_mid_episode``: Box2D, MuJoCo) wait for a step at which every run
-begins an episode, as a single run waits for its own episode's end.
+Checkpoints come on schedule, mid-episode too: where an environment's state cannot be
+read out (``envs.can_snapshot_mid_episode``: Box2D, MuJoCo), its checkpoint holds the
+RNG state of the episode's reset and the actions since, and a resume replays them
+(``RunEnv.snapshot``), checking that the replay lands on the saved observation. (The
+single run waits for its own episode's end instead.)
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from ddpg_jax.run.payload import Counters, save_payload
 from ddpg_jax.run.rundir import CHECKPOINT_DIR
 from ddpg_jax.runlog import RunLog
 from ddpg_jax.tracking import make_tracker
-from ddpg_jax.train_step import LOSS_FIELDS, EnvTransition, TrainStep
+from ddpg_jax.train_step import LOSS_FIELDS, RUNS_AXIS, EnvTransition, TrainStep
 
 
 def _row(tree: Any, i: int | slice) -> Any:
@@ -53,7 +53,6 @@ class VectorRuns:
         self.chunk_of = [(k, i - p.start) for k, p in enumerate(parts) for i in range(p.start, p.stop)]
         self.step_fns = self._per_chunk(ts.step)
         self.act = jax.jit(ts.agent.act)
-        self.capturable = all(envs.call("capturable"))
         self.diverged: dict[int, str] = {}
         self.timing = {"loop_seconds": 0.0, "eval_seconds": 0.0, "first_step_seconds": 0.0}
 
@@ -79,7 +78,7 @@ class VectorRuns:
         for p, sharding in zip(self.parts, self.shardings, strict=True):
             n = p.stop - p.start
             if n not in by_size:
-                by_size[n] = jax.jit(jax.vmap(fn), donate_argnums=0, out_shardings=sharding)
+                by_size[n] = jax.jit(jax.vmap(fn, axis_name=RUNS_AXIS), donate_argnums=0, out_shardings=sharding)
         return [by_size[p.stop - p.start] for p in self.parts]
 
     def _placed(self, tree, k: int):
@@ -111,7 +110,7 @@ class VectorRuns:
             self.check_runs(self.step)
             if any(self.last_saved[i] != checkpoint_path(self.run_dirs[i] / CHECKPOINT_DIR, self.step)
                    for i in self.live()):
-                self.save(at_episode_start=np.asarray([c.ep_len == 0 for c in self.counters]))
+                self.save()
             evals = self.counters[self.live()[0]].evals
             if not evals or evals[-1]["step"] != base.total_steps:
                 self.evaluate(base.total_steps)
@@ -123,27 +122,21 @@ class VectorRuns:
         return results
 
     def run_steps(self, signals: StopSignals, t0: float) -> None:
-        """Steps to ``total_steps``, checkpointing on schedule and on a stop signal; a
-        checkpoint that cannot capture a mid-episode state waits for all runs' resets."""
-        every, pending, told, start = self.base.checkpoint_every, False, False, self.step
+        """Steps to ``total_steps``, checkpointing on schedule and on a stop signal (mid-
+        episode too: an environment whose state cannot be read out is replayed from its
+        episode's reset, ``RunEnv.snapshot``)."""
+        every, start = self.base.checkpoint_every, self.step
         while self.step < self.base.total_steps:
-            done = self.advance()
+            self.advance()
             if self.step == start + 1:
                 self.action()
                 self.timing["first_step_seconds"] = time.perf_counter() - t0
             if (every and self.step % every == 0) or signals.signum:
-                pending = True
-            if pending and (self.capturable or done[self.live()].all()):
                 self.check_runs(self.step)
-                self.save(at_episode_start=done)
-                pending = False
+                self.save()
                 if signals.signum:
                     raise TrainingInterrupted(signals.signum, self.step,
                                               self.last_saved[self.live()[0]], self.root)
-            elif signals.signum and not told:
-                told = True
-                self.bar.log("stopping where every run begins an episode (this environment's "
-                             "state cannot be saved mid-episode); a second signal stops at once")
 
     def advance(self) -> np.ndarray:
         """One env step of every run and one call of the vmapped train step per chunk;
@@ -231,12 +224,9 @@ class VectorRuns:
         went_on = f"; the batch's other {others} runs trained to the end" if others else ""
         return f"{runs}{went_on} (each diverged run says where in its diverged.json; {ADVICE})"
 
-    def save(self, at_episode_start: np.ndarray) -> None:
+    def save(self) -> None:
         """Each live run's checkpoint of this step (``run.save_payload``)."""
-        snapshots = self.envs.call("snapshot", False)
-        if not self.capturable:
-            starts = self.envs.call("snapshot", True)
-            snapshots = [s if at_episode_start[i] else snapshots[i] for i, s in enumerate(starts)]
+        snapshots = self.envs.call("snapshot")
         seconds = time.perf_counter() - self.t0
         host = [jax.tree.map(np.asarray, (s, a)) for s, a in zip(self.states, self.actions, strict=True)]
         for i in self.live():

@@ -360,6 +360,33 @@ def test_snapshot_at_an_episode_start_replays_the_reset():
         restore_env(_Opaque(gym.make("Pendulum-v1")), mid, seed=5)
 
 
+def test_snapshot_mid_episode_of_an_opaque_state_replays_the_reset_and_its_actions():
+    env = _Opaque(gym.make("Pendulum-v1"))
+    env.reset(seed=5)
+    reset_rng = env.unwrapped.np_random.bit_generator.state
+    env.reset()
+    rng = np.random.default_rng(2)
+    actions = [rng.uniform(-2, 2, (1,)).astype(np.float32) for _ in range(37)]
+    for a in actions:
+        obs, *_ = env.step(a)
+    snap = json.loads(json.dumps(env_snapshot(env, reset_rng, actions)))
+    assert len(snap["actions"]["values"]) == 37 and "state" not in snap
+    expected = _roll(env, 400)  # the rest of the episode, and the next one
+    fresh = _Opaque(gym.make("Pendulum-v1"))
+    assert np.array_equal(restore_env(fresh, snap, seed=5), obs)
+    assert _roll(fresh, 400) == expected
+    # Actions that do not fit the action space, or a replay that runs past the episode's
+    # end, are refused in one line.
+    for damage, match in [(lambda s: s["actions"].update(values=[[1.0, 2.0]]), "action shape"),
+                          (lambda s: s["actions"].update(dtype="|O"), "float arrays"),
+                          (lambda s: s["actions"].update(values=[[0.0]] * 200), "ended it at step 200")]:
+        bad = json.loads(json.dumps(snap))
+        damage(bad)
+        with pytest.raises(ValueError, match=match) as e:
+            restore_env(_Opaque(gym.make("Pendulum-v1")), bad, seed=5)
+        assert "\n" not in str(e.value)
+
+
 @pytest.mark.parametrize("damage", [
     lambda s: s.pop("np_random"),
     lambda s: s.update(np_random={"bit_generator": "MT19937", "state": {}}),

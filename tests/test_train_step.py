@@ -7,7 +7,14 @@ import pytest
 from stepping import host_call
 
 from ddpg_jax.config import Config
-from ddpg_jax.train_step import EnvTransition, host_transition, jit_train_step, train_step_for
+from ddpg_jax.train_step import (
+    RUNS_AXIS,
+    EnvTransition,
+    host_transition,
+    jit_train_step,
+    shared_over_runs,
+    train_step_for,
+)
 
 SMALL = dict(hidden_sizes=(16, 16), batch_size=8, buffer_size=64, learning_starts=8)
 
@@ -220,3 +227,28 @@ def test_jitted_init_equals_eager_init():
     assert len(eager) == len(jitted)
     for a, b in zip(eager, jitted):
         assert a.dtype == b.dtype and np.array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("axis_name", [RUNS_AXIS, None])
+def test_a_step_vmapped_over_the_runs_axis_keeps_its_conditional_and_writes_the_buffer_in_place(axis_name):
+    """Vmapped over ``RUNS_AXIS`` (as the batched loops vmap it), the update stays a
+    conditional and the replay fields are written in place. Vmapped without the name, the
+    per-run flag turns it into a select of both branches, and for a chunk of one run (a
+    3-run batch's second chunk) XLA fuses the replay write into the batch's gather and
+    copies whole replay fields each step to read the old values (``shared_over_runs``)."""
+    cfg = Config(**{**SMALL, "buffer_size": 4099}, twin_critics=True, policy_delay=2,
+                 target_policy_noise=0.2, noise="gaussian")
+    ts = train_step_for(cfg, 24, 4)
+    states = jax.vmap(ts.init)(jax.random.PRNGKey(0)[None])
+    z = lambda *shape: jnp.zeros((1, *shape), jnp.float32)  # noqa: E731
+    transition = EnvTransition(z(24), z(4), z(), z(24), z(), z())
+    step = jax.jit(jax.vmap(ts.step, axis_name=axis_name), donate_argnums=0)
+    hlo = step.lower(states, transition, z(24)).compile().as_text()
+    copies = [line for line in hlo.splitlines() if "copy(" in line and ",4099" in line.split("copy(")[0]]
+    if axis_name is None:
+        assert "conditional(" not in hlo
+        assert copies
+    else:
+        assert "conditional(" in hlo
+        assert not copies, copies[:3]
+    assert shared_over_runs(jnp.asarray(True))  # un-vmapped: the flag itself

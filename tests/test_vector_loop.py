@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddpg_jax.checkpoint import list_checkpoints
+from ddpg_jax.checkpoint import list_checkpoints, read_header
 from ddpg_jax.config import Config
 from ddpg_jax.errors import TrainingDiverged
 from ddpg_jax.loop import train
@@ -59,6 +59,22 @@ class EarlyEnd(gym.Env):
 
 
 gym.register(EARLY_ID, entry_point=EarlyEnd, max_episode_steps=TIME_LIMIT)
+OPAQUE_ID = "VectorOpaqueEarlyEnd-v0"
+
+
+class OpaqueEarlyEnd(EarlyEnd):
+    """``EarlyEnd`` whose state cannot be read out (no ``state`` array), as Box2D's."""
+
+    @property
+    def state(self):
+        return tuple(self._hidden)
+
+    @state.setter
+    def state(self, value):
+        self._hidden = list(value)
+
+
+gym.register(OPAQUE_ID, entry_point=OpaqueEarlyEnd, max_episode_steps=TIME_LIMIT)
 
 SMALL = dict(hidden_sizes=(32, 32), batch_size=32, buffer_size=1000, learning_starts=48,
              warmup_steps=48, eval_episodes=2, log_every=10, checkpoint_every=0)
@@ -137,6 +153,26 @@ def test_resume_of_a_batch_is_bitwise_and_a_diverged_run_stops_alone(tmp_path):
     assert (tmp_path / "wild" / wild_names[1] / "diverged.json").exists()
     assert not (tmp_path / "wild" / wild_names[1] / "eval.json").exists()
     assert json.loads((tmp_path / "wild" / wild_names[0] / "eval.json").read_text())["step"] == 120
+
+
+def test_an_opaque_environment_checkpoints_mid_episode_and_resumes_bitwise(tmp_path):
+    base = CASES[EARLY_ID].replace(env_id=OPAQUE_ID, total_steps=100, eval_every=50, checkpoint_every=35)
+    configs, names = combinations(base, [0, 1], {})
+    train_vector(configs, tmp_path / "whole", names, quiet=True)
+    part = [c.replace(total_steps=70) for c in configs]
+    train_vector(part, tmp_path / "parts", names, quiet=True)
+    # The checkpoint at step 70 holds, for a run inside an episode, the actions since its
+    # reset, which the resume replays.
+    extras = [read_header(list_checkpoints(tmp_path / "parts" / n / "checkpoints")[-1][1])["extra"]
+              for n in names]
+    assert all(e["env_steps"] == 70 for e in extras) and any(e["env"].get("actions") for e in extras)
+    again, _, _ = resume_vector(tmp_path / "parts", total_steps=100)
+    train_vector(again, tmp_path / "parts", names, resume=True, quiet=True)
+    for name in names:
+        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
+            assert (tmp_path / "parts" / name / f).read_bytes() == (tmp_path / "whole" / name / f).read_bytes()
+        got, want = _final_arrays(tmp_path / "parts" / name), _final_arrays(tmp_path / "whole" / name)
+        assert all(np.array_equal(got[k], want[k]) for k in want if k != "__header__")
 
 
 @pytest.mark.slow

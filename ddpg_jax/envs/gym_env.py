@@ -151,7 +151,8 @@ def can_snapshot_mid_episode(env: gym.Env) -> bool:
     return isinstance(state, np.ndarray) and state.dtype.kind == "f"
 
 
-def env_snapshot(env: gym.Env, reset_rng: dict[str, Any] | None = None) -> dict[str, Any]:
+def env_snapshot(env: gym.Env, reset_rng: dict[str, Any] | None = None,
+                 actions: list[np.ndarray] | None = None) -> dict[str, Any]:
     """The environment's future as JSON-able data.
 
     Args:
@@ -159,11 +160,17 @@ def env_snapshot(env: gym.Env, reset_rng: dict[str, Any] | None = None) -> dict[
       reset_rng: for environments without a capturable state: the ``np_random`` state
         just before the ``reset()`` that began the current episode, whose first
         observation is the current one. ``restore_env`` then replays that reset.
+      actions: with ``reset_rng``, the actions the environment was stepped with since
+        that reset (none: at the episode start). ``restore_env`` replays them after the
+        reset, so an environment whose state cannot be read out (Box2D's) resumes
+        mid-episode too: a Gymnasium environment's episode is a function of its RNG state
+        at the reset and the actions taken.
 
     Returns:
       ``{"np_random", "action_space_rng"}`` plus ``{"state", "elapsed_steps"}``
-      (mid-episode) or ``{"reset_rng"}`` (at an episode start); with neither, the
-      position in the episode is lost (``restore_env`` refuses such a snapshot).
+      (mid-episode) or ``{"reset_rng"}`` and, mid-episode, ``{"actions"}``; with
+      neither, the position in the episode is lost (``restore_env`` refuses such a
+      snapshot).
     """
     snap: dict[str, Any] = {
         "np_random": _rng_state(env.unwrapped.np_random),
@@ -177,7 +184,31 @@ def env_snapshot(env: gym.Env, reset_rng: dict[str, Any] | None = None) -> dict[
         snap["elapsed_steps"] = None if limit is None else int(limit._elapsed_steps)
     elif reset_rng is not None:
         snap["reset_rng"] = reset_rng
+        if actions:
+            dtype = np.asarray(actions[0]).dtype
+            snap["actions"] = {"dtype": dtype.str, "values": [np.asarray(a).tolist() for a in actions]}
     return snap
+
+
+def snapshot_actions(raw: Any, space: gym.spaces.Space) -> list[np.ndarray]:
+    """The ``actions`` of a snapshot as arrays of the action space's shape, or a
+    ``ValueError`` saying what does not fit."""
+    if raw is None:
+        return []
+    shape = getattr(space, "shape", None)
+    if (
+        not isinstance(raw, dict)
+        or raw.get("dtype") not in (np.dtype(np.float32).str, np.dtype(np.float64).str)
+        or not isinstance(raw.get("values"), list)
+    ):
+        raise ValueError("environment snapshot's actions are not a list of float arrays")
+    try:
+        actions = [np.asarray(v, np.dtype(raw["dtype"])) for v in raw["values"]]
+    except (TypeError, ValueError):
+        raise ValueError("environment snapshot's actions are not a list of float arrays") from None
+    if any(a.shape != shape for a in actions):
+        raise ValueError(f"environment snapshot's actions do not fit the action shape {list(shape or ())}")
+    return actions
 
 
 def restore_env(env: gym.Env, snap: Any, seed: int) -> np.ndarray | None:
@@ -191,7 +222,8 @@ def restore_env(env: gym.Env, snap: Any, seed: int) -> np.ndarray | None:
       seed: the run's seed.
 
     Returns:
-      The observation of the replayed reset (``reset_rng`` snapshots), else None.
+      The observation after the replayed reset and actions (``reset_rng`` snapshots),
+      else None.
 
     Raises:
       ValueError: a snapshot that does not fit this environment.
@@ -238,6 +270,10 @@ def restore_env(env: gym.Env, snap: Any, seed: int) -> np.ndarray | None:
         reset_rng = _rng_from_state(u.np_random, snap["reset_rng"])
         u.np_random = reset_rng
         obs, _ = env.reset()
+        for k, action in enumerate(snapshot_actions(snap.get("actions"), env.action_space)):
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                raise ValueError(f"replaying the episode's actions ended it at step {k + 1}")
         if _rng_state(u.np_random) != snap["np_random"]:
             raise ValueError("replaying the reset did not reproduce the environment's RNG state")
         env.action_space.np_random.bit_generator.state = action_rng.bit_generator.state

@@ -11,8 +11,9 @@ stores ``(obs, action, reward, final_obs)`` and never a transition across the bo
 
 Each sub-environment is wrapped in ``RunEnv``, which seeds its action space as a single
 run does and keeps what a checkpoint needs (the ``np_random`` state before its last
-reset); the loop reaches it through ``call`` / ``set_attr``, which both vector classes
-offer, so snapshots and restores work across processes too.
+reset and the actions since, so that an environment whose state cannot be read out is
+replayed to where it was); the loop reaches it through ``call`` / ``set_attr``, which
+both vector classes offer, so snapshots and restores work across processes too.
 """
 
 from __future__ import annotations
@@ -23,7 +24,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from ddpg_jax.envs.gym_env import can_snapshot_mid_episode, env_snapshot, make_env, restore_env
+from ddpg_jax.envs.gym_env import (
+    can_snapshot_mid_episode,
+    env_snapshot,
+    make_env,
+    restore_env,
+    snapshot_actions,
+)
 
 VECTOR_MODES = ("sync", "async")
 # A fresh process (not a fork of one running JAX's threads) for each async sub-environment.
@@ -37,20 +44,27 @@ class RunEnv(gym.Wrapper):
         super().__init__(env)
         env.action_space.seed(seed)  # as the single run seeds it (after its first reset)
         self.reset_rng: dict[str, Any] | None = None
+        self.actions: list[np.ndarray] = []  # since the last reset, where the state is opaque
+        self.opaque = not can_snapshot_mid_episode(env)
         self.pending: Any = None  # (snapshot, seed, obs) for ``restore_pending``
 
     def reset(self, **kwargs):
         rng = getattr(self.env.unwrapped, "_np_random", None)
         self.reset_rng = None if rng is None else rng.bit_generator.state
+        self.actions = []
         return self.env.reset(**kwargs)
 
-    def capturable(self) -> bool:
-        """``can_snapshot_mid_episode`` of this environment."""
-        return can_snapshot_mid_episode(self.env)
+    def step(self, action):
+        if self.opaque:
+            self.actions.append(np.array(action, copy=True))
+        return self.env.step(action)
 
-    def snapshot(self, at_episode_start: bool) -> dict[str, Any]:
-        """``env_snapshot``, with the reset's RNG state where the episode just began."""
-        return env_snapshot(self.env, self.reset_rng if at_episode_start else None)
+    def snapshot(self) -> dict[str, Any]:
+        """``env_snapshot``: the state itself, or (an opaque state) the last reset's RNG
+        state and the actions since, which ``restore_env`` replays."""
+        if not self.opaque:
+            return env_snapshot(self.env)
+        return env_snapshot(self.env, self.reset_rng, self.actions)
 
     def restore_pending(self) -> str | None:
         """Restores ``pending = (snapshot, seed, obs)`` (``restore_env``); returns why it
@@ -65,6 +79,7 @@ class RunEnv(gym.Wrapper):
             return "replaying the environment's reset gave another observation"
         if isinstance(snap, dict) and "reset_rng" in snap:
             self.reset_rng = snap["reset_rng"]
+            self.actions = snapshot_actions(snap.get("actions"), self.env.action_space)
         return None
 
 

@@ -26,7 +26,7 @@ from ddpg_jax.run.payload import JAX, Counters, save_payload, template
 from ddpg_jax.run.resume import ResumePoint, commit_point, read_point
 from ddpg_jax.run.rundir import CHECKPOINT_DIR, prepare_run_dir
 from ddpg_jax.runlog import RunLog
-from ddpg_jax.train_step import LOSS_FIELDS
+from ddpg_jax.train_step import LOSS_FIELDS, RUNS_AXIS
 
 
 def _stack(*xs) -> jax.Array:
@@ -142,7 +142,7 @@ class BatchLoop:
                 return c, out, runner.evaluate(runner.ts.agent.policy_of(c.train.agent)) if do_eval else None
 
             t0 = time.perf_counter()
-            shared.compiled[key] = jax.jit(jax.vmap(seg), donate_argnums=0,
+            shared.compiled[key] = jax.jit(jax.vmap(seg, axis_name=RUNS_AXIS), donate_argnums=0,
                                            out_shardings=self.sharding).lower(self.carry).compile()
             shared.timing["compile_seconds"] += time.perf_counter() - t0
         return shared.compiled[key]

@@ -38,7 +38,7 @@ from ddpg_jax.config import Config
 from ddpg_jax.envs import JAX_ENVS, JaxEnv, make_jax_env
 from ddpg_jax.envs.perturbed import config_training_env
 from ddpg_jax.pixel_format import base_id, pixels_id
-from ddpg_jax.train_step import EnvTransition, TrainState, TrainStep, train_step_for
+from ddpg_jax.train_step import RUNS_AXIS, EnvTransition, TrainState, TrainStep, train_step_for
 
 ENV_KEY_STREAM = 1  # the environment's key is fold_in(PRNGKey(seed), ENV_KEY_STREAM)
 DEFAULT_CHUNK = 1_000  # steps per segment when neither evaluations nor checkpoints set one
@@ -319,7 +319,8 @@ def train_many(config: Config, keys: jax.Array, hyperparams: Any = None,
     """``jit(vmap(train))`` over ``keys [R, 2]`` (and stacked ``hyperparams``), with the runs
     axis sharded over the devices (``runs_sharding``)."""
     sharding = runs_sharding(keys.shape[0])
-    fn = jax.vmap(lambda k, h: train(config, k, h, dtype), in_axes=(0, None if hyperparams is None else 0))
+    fn = jax.vmap(lambda k, h: train(config, k, h, dtype), in_axes=(0, None if hyperparams is None else 0),
+                  axis_name=RUNS_AXIS)
     if sharding is not None:
         keys = jax.device_put(keys, sharding)
         hyperparams = jax.device_put(hyperparams, sharding)
