@@ -80,6 +80,39 @@ def test_bipedal_walker_smoke(tmp_path):
     _smoke("BipedalWalker-v3", tmp_path / "run")
 
 
+def test_a_bipedal_walker_episode_replays_exactly_in_a_fresh_environment():
+    """A checkpoint of an opaque Box2D state replays the episode's reset and actions in a
+    new environment (``env_snapshot`` with ``actions``). Box2D's results depend on its
+    world's history, so the original environment first runs 100 episodes; ``FreshWorld``
+    (a new world per reset) makes the replay land where the original is and go on with
+    it step for step (without it they part within about 100 steps here)."""
+    pytest.importorskip("Box2D", reason='BipedalWalker-v3 needs Box2D: pip install -e ".[box2d]"')
+    from ddpg_jax.envs.gym_env import env_snapshot, make_env, restore_env
+
+    env, _ = make_env("BipedalWalker-v3")
+    env.reset(seed=1)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        for _ in range(2000):
+            _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+            if terminated or truncated:
+                break
+        env.reset()
+    actions = [(0.05 * np.sin(np.full(4, t / 7))).astype(np.float32) for t in range(140)]
+    reset_rng = env.unwrapped.np_random.bit_generator.state
+    env.reset()
+    for a in actions[:60]:
+        obs, *_ = env.step(a)
+    snap = json.loads(json.dumps(env_snapshot(env, reset_rng, actions[:60])))
+    fresh, _ = make_env("BipedalWalker-v3")
+    assert np.array_equal(restore_env(fresh, snap, seed=1), obs)
+    for a in actions[60:]:
+        want, got = env.step(a), fresh.step(a)
+        assert np.array_equal(want[0], got[0]) and want[1:3] == got[1:3]
+        if want[2]:
+            break
+
+
 @pytest.mark.slow
 def test_half_cheetah_smoke(tmp_path, monkeypatch):
     pytest.importorskip("mujoco", reason='HalfCheetah-v5 needs MuJoCo: pip install -e ".[mujoco]"')

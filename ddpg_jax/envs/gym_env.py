@@ -61,6 +61,8 @@ def make_env(env_id: str, render_mode: str | None = None) -> tuple[gym.Env, EnvS
         raise ValueError(
             f"env_id={env_id!r} has observation space {obs_space}; allowed: a flat Box"
         )
+    if type(env.unwrapped).__name__ == "BipedalWalker":
+        env = FreshWorld(env)
     spec = EnvSpec(
         obs_dim=int(obs_space.shape[0]),
         act_dim=int(act_space.shape[0]),
@@ -68,6 +70,27 @@ def make_env(env_id: str, render_mode: str | None = None) -> tuple[gym.Env, EnvS
         action_high=np.asarray(act_space.high, np.float64),
     )
     return env, spec
+
+
+class FreshWorld(gym.Wrapper):
+    """Gives a Box2D environment a new ``b2World`` at every reset.
+
+    Box2D's results depend on the world's history (the order in which its bodies and
+    contacts were made), so without this an episode of BipedalWalker-v3 is not a function
+    of its reset's RNG state and its actions: one replayed in a fresh environment drifts
+    from the original within a few hundred steps. Gymnasium's LunarLander makes a new
+    world in ``reset`` for this reason (Gymnasium issue 728); its BipedalWalker keeps one
+    world for the environment's life. With a fresh world per episode, a resumed run
+    replays its episode exactly (``env_snapshot`` with ``actions``).
+    """
+
+    def reset(self, **kwargs):
+        import Box2D  # present wherever a BipedalWalker could be made
+
+        u = self.env.unwrapped
+        u._destroy()
+        u.world = Box2D.b2World(gravity=u.world.gravity)
+        return self.env.reset(**kwargs)
 
 
 def scale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
