@@ -99,6 +99,15 @@ def _same_records(got: Path, want: Path) -> None:
                 assert x[k] == v, (got.name, k)
 
 
+def _identical_runs(got: Path, want: Path, names: list[str]) -> None:
+    """Each run's records byte for byte, and its final checkpoint's arrays exactly."""
+    for name in names:
+        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
+            assert (got / name / f).read_bytes() == (want / name / f).read_bytes(), (name, f)
+        a, b = _final_arrays(got / name), _final_arrays(want / name)
+        assert all(np.array_equal(a[k], b[k]) for k in b if k != "__header__"), name
+
+
 def _final_arrays(run: Path) -> dict[str, np.ndarray]:
     with np.load(list_checkpoints(run / "checkpoints")[-1][1]) as z:
         return {k: z[k] for k in z.files}
@@ -141,11 +150,7 @@ def test_resume_of_a_batch_is_bitwise_and_a_diverged_run_stops_alone(tmp_path):
     again, again_names, mode = resume_vector(tmp_path / "parts", total_steps=160)
     assert again_names == names and mode == "sync"
     train_vector(again, tmp_path / "parts", names, resume=True, quiet=True)
-    for name in names:
-        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
-            assert (tmp_path / "parts" / name / f).read_bytes() == (tmp_path / "whole" / name / f).read_bytes()
-        got, want = _final_arrays(tmp_path / "parts" / name), _final_arrays(tmp_path / "whole" / name)
-        assert all(np.array_equal(got[k], want[k]) for k in want if k != "__header__")
+    _identical_runs(tmp_path / "parts", tmp_path / "whole", names)
     # A critic learning rate far too large for one run: it alone is marked and stops.
     wild, wild_names = combinations(base.replace(total_steps=120), [0], {"critic_lr": [1e-3, 1e30]})
     with pytest.raises(TrainingDiverged, match="seed0-critic_lr1e\\+30.*other 1 runs trained"):
@@ -168,11 +173,7 @@ def test_an_opaque_environment_checkpoints_mid_episode_and_resumes_bitwise(tmp_p
     assert all(e["env_steps"] == 70 for e in extras) and any(e["env"].get("actions") for e in extras)
     again, _, _ = resume_vector(tmp_path / "parts", total_steps=100)
     train_vector(again, tmp_path / "parts", names, resume=True, quiet=True)
-    for name in names:
-        for f in ("metrics.jsonl", "episodes.csv", "eval.json"):
-            assert (tmp_path / "parts" / name / f).read_bytes() == (tmp_path / "whole" / name / f).read_bytes()
-        got, want = _final_arrays(tmp_path / "parts" / name), _final_arrays(tmp_path / "whole" / name)
-        assert all(np.array_equal(got[k], want[k]) for k in want if k != "__header__")
+    _identical_runs(tmp_path / "parts", tmp_path / "whole", names)
 
 
 @pytest.mark.slow
