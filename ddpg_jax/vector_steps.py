@@ -138,9 +138,8 @@ class VectorRuns:
                     raise TrainingInterrupted(signals.signum, self.step,
                                               self.last_saved[self.live()[0]], self.root)
 
-    def advance(self) -> np.ndarray:
-        """One env step of every run and one call of the vmapped train step per chunk;
-        returns ``done [R]``."""
+    def advance(self) -> None:
+        """One env step of every run and one call of the vmapped train step per chunk."""
         self.step += 1
         t, base = self.step, self.base
         a = self.action()
@@ -182,7 +181,6 @@ class VectorRuns:
             self.evaluate(t)
             for log in self.logs:
                 log.flush()
-        return done
 
     def evaluate(self, step: int) -> None:
         """Each live run's deterministic evaluation, as its single run makes it."""

@@ -160,6 +160,20 @@ def test_resume_of_a_batch_is_bitwise_and_a_diverged_run_stops_alone(tmp_path):
     assert json.loads((tmp_path / "wild" / wild_names[0] / "eval.json").read_text())["step"] == 120
 
 
+def test_a_run_env_snapshots_a_readable_state_itself_and_replays_only_an_opaque_one():
+    from ddpg_jax.envs.gym_env import make_env, restore_env
+    from ddpg_jax.envs.vector_env import RunEnv
+
+    for env_id, opaque in (("Pendulum-v1", False), (EARLY_ID, False), (OPAQUE_ID, True)):
+        env = RunEnv(make_env(env_id)[0], seed=0)
+        env.reset(seed=0)
+        obs, *_ = env.step(np.full(env.action_space.shape, 0.5, np.float32))
+        snap = json.loads(json.dumps(env.snapshot()))
+        assert ("actions" in snap, "state" in snap) == (opaque, not opaque), env_id
+        if opaque:  # inside the first episode too: the seeded reset is replayed
+            assert np.array_equal(restore_env(make_env(env_id)[0], snap, seed=0), obs)
+
+
 def test_an_opaque_environment_checkpoints_mid_episode_and_resumes_bitwise(tmp_path):
     base = CASES[EARLY_ID].replace(env_id=OPAQUE_ID, total_steps=100, eval_every=50, checkpoint_every=35)
     configs, names = combinations(base, [0, 1], {})

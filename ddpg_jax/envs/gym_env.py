@@ -78,7 +78,7 @@ class FreshWorld(gym.Wrapper):
     Box2D's results depend on the world's history (the order in which its bodies and
     contacts were made), so without this an episode of BipedalWalker-v3 is not a function
     of its reset's RNG state and its actions: one replayed in a fresh environment drifts
-    from the original within a few hundred steps. Gymnasium's LunarLander makes a new
+    from the original within about a hundred steps. Gymnasium's LunarLander makes a new
     world in ``reset`` for this reason (Gymnasium issue 728); its BipedalWalker keeps one
     world for the environment's life. With a fresh world per episode, a resumed run
     replays its episode exactly (``env_snapshot`` with ``actions``).

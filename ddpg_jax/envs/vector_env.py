@@ -45,14 +45,19 @@ class RunEnv(gym.Wrapper):
         env.action_space.seed(seed)  # as the single run seeds it (after its first reset)
         self.reset_rng: dict[str, Any] | None = None
         self.actions: list[np.ndarray] = []  # since the last reset, where the state is opaque
-        self.opaque = not can_snapshot_mid_episode(env)
+        self.opaque = True  # known after the first reset (a state may only exist from then)
         self.pending: Any = None  # (snapshot, seed, obs) for ``restore_pending``
 
     def reset(self, **kwargs):
-        rng = getattr(self.env.unwrapped, "_np_random", None)
-        self.reset_rng = None if rng is None else rng.bit_generator.state
+        if kwargs.get("seed") is not None:  # the RNG a seeded reset starts from
+            self.reset_rng = gym.utils.seeding.np_random(kwargs["seed"])[0].bit_generator.state
+        else:
+            rng = getattr(self.env.unwrapped, "_np_random", None)
+            self.reset_rng = None if rng is None else rng.bit_generator.state
         self.actions = []
-        return self.env.reset(**kwargs)
+        out = self.env.reset(**kwargs)
+        self.opaque = not can_snapshot_mid_episode(self.env)
+        return out
 
     def step(self, action):
         if self.opaque:
