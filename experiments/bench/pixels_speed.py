@@ -14,6 +14,12 @@ every step updates), and the environment step's own cost under a random policy: 
 host's ``PixelFrames.step`` and the JAX environment's step in a ``lax.scan`` (1 and 4
 environments). ``--env-only`` times the environment rows alone (no CNN to compile). The
 table reports medians over rounds; the ratio is device over host.
+
+With training, each round also measures the ceiling training can reach here: the rate of
+the encoder's own matmuls (its three convolutions as the device loop computes them, over
+patches, at the update's batch size, in a ``lax.scan``), and XLA's count of the FLOPs of
+one device-loop step (the update included). Their quotient is the env steps/s that one
+run cannot pass on this CPU, whatever the loop.
 """
 
 from __future__ import annotations
@@ -130,6 +136,64 @@ def device_envs(steps: int):
     return out
 
 
+def conv_matmul_shapes(batch: int) -> list[tuple[int, int, int]]:
+    """``(rows, depth, features)`` of the encoder's convolutions as matmuls over patches
+    (``networks.Encoder`` with ``matmul_convs``): ``[batch * Ho * Wo, k * k * C] x [k * k * C, F]``."""
+    from ddpg_jax.pixel_format import FRAMES, SIZE
+
+    shapes, size, channels = [], SIZE, FRAMES
+    for features, kernel, stride in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
+        size = (size - kernel) // stride + 1
+        shapes.append((batch * size * size, kernel * kernel * channels, features))
+        channels = features
+    return shapes
+
+
+def matmul_ceiling(batch: int, length: int = 20):
+    """A timed call (GFLOP/s) of ``length`` products of each of the encoder's matmul
+    shapes, chained in one ``lax.scan`` (the device loop's setting): their FLOPs over
+    their time."""
+    import jax
+    import jax.numpy as jnp
+
+    shapes = conv_matmul_shapes(batch)
+    xs = [jnp.full((m, k), 0.5, jnp.float32) for m, k, _ in shapes]
+    ws = [jnp.full((k, f), 1.0 / k, jnp.float32) for _, k, f in shapes]
+
+    def chain(xs, ws):
+        def body(acc, _):
+            # Each round's weights depend on the last round's products, so none is hoisted out
+            # of the loop; the add touches the small weights only.
+            outs = [x @ (w + acc) for x, w in zip(xs, ws, strict=True)]
+            return sum(o[0, 0] for o in outs) * 1e-9, None
+        return jax.lax.scan(body, jnp.float32(0), None, length=length)[0]
+
+    fn = jax.jit(chain)
+    jax.block_until_ready(fn(xs, ws))
+    flop = length * sum(2 * m * k * f for m, k, f in shapes)
+
+    def timed():
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(xs, ws))
+        return flop / (time.perf_counter() - t0) / 1e9
+
+    return timed
+
+
+def device_step_flops(cfg) -> float:
+    """XLA's FLOP count of one step of one run's device loop past ``learning_starts``
+    (the environment, the frame and the update)."""
+    import jax
+
+    from ddpg_jax.ondevice import make_runner, seed_keys
+
+    runner = make_runner(cfg)
+    carry = jax.jit(jax.vmap(runner.init, in_axes=(0, None)))(seed_keys(range(1)), None)
+    compiled = jax.jit(jax.vmap(lambda c: runner.advance(c, 1)[0])).lower(carry).compile()
+    cost = compiled.cost_analysis()
+    return float((cost[0] if isinstance(cost, list) else cost)["flops"])
+
+
 def table(medians: dict[str, float]) -> str:
     host_e = medians["host_env"]
     rows = [("environment alone, 1 env (random policy)", host_e, medians["device_env_1"]),
@@ -143,6 +207,17 @@ def table(medians: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+def ceiling_lines(medians: dict[str, float], step_flops: float) -> str:
+    ceiling = medians["matmul_gflops"] * 1e9 / step_flops
+    host = medians["host_train"]
+    return (f"\nOne device-loop step: {step_flops / 1e9:.2f} GFLOP (XLA's count, the update included); "
+            f"the encoder's matmuls run at {medians['matmul_gflops']:.1f} GFLOP/s here, so one run "
+            f"cannot pass {ceiling:.1f} env steps/s ({ceiling / host:.1f}x the host pixel path's "
+            f"{host:.1f}; the goal of {GOAL:g}x needs {GOAL * host * step_flops / 1e9:.0f} GFLOP/s). "
+            f"1 run trains at {medians['device_train_1'] * step_flops / 1e9:.1f} GFLOP/s, "
+            f"{medians['device_train_1'] / ceiling:.0%} of that ceiling.")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=2)
@@ -153,6 +228,9 @@ def main() -> None:
     cfg = config(args.steps)
     t0 = time.perf_counter()
     timers = {} if args.env_only else device_trainers(cfg, args.steps)
+    step_flops = None if args.env_only else device_step_flops(cfg)
+    if not args.env_only:
+        timers["matmul_gflops"] = matmul_ceiling(cfg.batch_size)
     timers.update(device_envs(4 * args.steps))
     compile_s = time.perf_counter() - t0
     rounds = []
@@ -169,12 +247,15 @@ def main() -> None:
               "ratio_train_1": (medians["device_train_1"] / medians["host_train"]
                                 if "host_train" in medians else None),
               "ratio_env_1": medians["device_env_1"] / medians["host_env"],
-              "goal_ratio": GOAL, "setup_and_compile_s": compile_s,
+              "goal_ratio": GOAL, "setup_and_compile_s": compile_s, "device_step_flops": step_flops,
+              "encoder_matmul_shapes": None if args.env_only else conv_matmul_shapes(cfg.batch_size),
+              "ceiling_steps_per_s": (None if args.env_only
+                                      else medians["matmul_gflops"] * 1e9 / step_flops),
               "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                           "load_average": os.getloadavg()}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
-    text = table(medians)
+    text = table(medians) + ("" if args.env_only else "\n" + ceiling_lines(medians, step_flops))
     args.out.with_suffix(".md").write_text(text + "\n")
     print(text)
 

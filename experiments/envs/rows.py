@@ -8,10 +8,11 @@ Usage:
 
 Rows (``ROWS``), on the device loop (``--on-device``): ``idp`` (InvertedDoublePendulum-v5
 through MJX, 8 seeds, 100 000 steps, steps to 9 000), ``halfcheetah`` (HalfCheetah-v5
-through MJX, 4 seeds, 200 000 steps), ``pixels`` and ``pixels_drq`` (Pendulum from frames
-drawn in JAX, 4 seeds, 50 000 steps, without and with DrQ's random shift). On the host
-vector loop (Gymnasium's environments): ``halfcheetah_host`` (HalfCheetah-v5, DDPG's
-defaults, 4 seeds, 300 000 steps), ``halfcheetah_td3_host`` (the same with TD3's three
+through MJX, 4 seeds, 200 000 steps, beside the host row's first 200 000), ``pixels`` and
+``pixels_drq`` (Pendulum from frames drawn in JAX, 4 seeds, 50 000 steps, without and with
+DrQ's random shift). On the host vector loop (Gymnasium's environments):
+``halfcheetah_host`` (HalfCheetah-v5, DDPG's defaults, 4 seeds, 300 000 steps),
+``halfcheetah_td3_host`` (the same with TD3's three
 switches) and ``bipedal_td3_host`` (BipedalWalker-v3 with TD3's switches, 3 seeds).
 ``run`` resumes a row whose batch exists (``--resume``), so a row stopped at a checkpoint
 goes on where it was. The run directories are experiments/envs/runs/LOOP/DIR (not
@@ -37,12 +38,14 @@ from ddpg_jax.stats import bootstrap_ci, iqm, iqm_curve_band
 
 HERE = Path(__file__).parent
 TD3 = ["--twin-critics", "--target-policy-noise", "0.2", "--target-noise-clip", "0.5", "--policy-delay", "2"]
-# name -> loop, run directory name, config, seeds, threshold (steps to it per seed), flags over the config
+# name -> loop, run directory name, config, seeds, threshold (steps to it per seed), flags over the
+# config, and optionally the row to set beside it (the same seeds on the other loop, read from
+# its committed summary.json up to this row's steps)
 ROWS = {
     "idp": {"loop": "device", "dir": "idp", "config": "idp.toml", "seeds": "0-7", "threshold": 9000.0,
             "flags": []},
     "halfcheetah": {"loop": "device", "dir": "halfcheetah", "config": "halfcheetah.toml", "seeds": "0-3",
-                    "threshold": 3000.0, "flags": ["--total-steps", "200000"]},
+                    "threshold": 3000.0, "flags": ["--total-steps", "200000"], "beside": "halfcheetah_host"},
     "pixels": {"loop": "device", "dir": "pixels", "config": "pendulum_pixels_device.toml", "seeds": "0-3",
                "threshold": -200.0, "flags": []},
     "pixels_drq": {"loop": "device", "dir": "pixels_drq", "config": "pendulum_pixels_device.toml",
@@ -118,6 +121,8 @@ def row_summary(row: str) -> dict | None:
     summary = {"command": shlex.join(command(row)), "threshold": spec["threshold"], "finished": done,
                "steps_so_far": min((s["eval_steps"][-1] if s["eval_steps"] else 0) for s in seeds.values()),
                "seeds": seeds}
+    if "beside" in spec:
+        summary["beside"] = beside_summary(spec["beside"], summary["steps_so_far"])
     timing = dirs[0] / "timing.json"
     if timing.exists():
         summary["timing"] = json.loads(timing.read_text())
@@ -129,6 +134,26 @@ def row_summary(row: str) -> dict | None:
     if reached:
         summary.update(steps_to_threshold_iqm=iqm(reached), steps_to_threshold_ci=bootstrap_ci(reached, iqm))
     return summary
+
+
+def beside_summary(other: str, steps: int) -> dict:
+    """The other row's evaluations up to ``steps``, from its committed summary.json (its run
+    directories need not exist), with the IQM over its seeds of the evaluation at ``steps``."""
+    path = HERE / ROWS[other]["loop"] / ROWS[other]["dir"] / "summary.json"
+    seeds = json.loads(path.read_text())["seeds"]
+    curves = {name: {"eval_steps": [t for t in s["eval_steps"] if t <= steps],
+                     "eval_returns": [v for t, v in zip(s["eval_steps"], s["eval_returns"], strict=True)
+                                      if t <= steps]} for name, s in seeds.items()}
+    at = {name: dict(zip(c["eval_steps"], c["eval_returns"], strict=True)).get(steps)
+          for name, c in curves.items()}
+    first = {name: next((t for t, v in zip(c["eval_steps"], c["eval_returns"], strict=True)
+                         if v >= ROWS[other]["threshold"]), None) for name, c in curves.items()}
+    out = {"row": other, "loop": ROWS[other]["loop"], "at_step": steps, "seeds": curves, "at": at,
+           "first_at_threshold": first}
+    values = [v for v in at.values() if v is not None]
+    if len(values) == len(at):
+        out.update(iqm=iqm(values), iqm_ci=bootstrap_ci(values, iqm))
+    return out
 
 
 def table(row: str, r: dict) -> str:
@@ -151,6 +176,29 @@ def table(row: str, r: dict) -> str:
                      f"seeds that reached it: {r['steps_to_threshold_iqm']:.0f} [{lo:.0f}, {hi:.0f}].")
     else:
         lines.append(f"No seed reached {r['threshold']:g}.")
+    if "beside" in r:
+        b = r["beside"]
+        mine_loop, theirs_loop = ROWS[row]["loop"], b["loop"]
+        final = all("final_return" in s for s in r["seeds"].values())
+        lines += ["", f"Beside it, `{b['row']}` ({theirs_loop} loop, the same seeds) at {b['at_step']} "
+                  "steps (a device row's evaluations during training run in its JAX environment, its "
+                  "final one in Gymnasium):", "",
+                  f"| seed | first ≥ {r['threshold']:g}, {mine_loop} | first ≥ {r['threshold']:g}, "
+                  f"{theirs_loop} | {mine_loop} at {b['at_step']} |"
+                  + (f" {mine_loop}, final (Gymnasium) |" if final else "")
+                  + f" {theirs_loop} at {b['at_step']} |", "|---|---:|---:|---:|" + ("---:|" if final else "")
+                  + "---:|"]
+        for name, s in r["seeds"].items():
+            mine = dict(zip(s["eval_steps"], s["eval_returns"], strict=True)).get(b["at_step"], float("nan"))
+            theirs = b["at"].get(name)
+            firsts = [("never" if f is None else str(f)) for f in (s["first_at_threshold"],
+                                                                   b["first_at_threshold"].get(name))]
+            lines.append(f"| {name} | {firsts[0]} | {firsts[1]} | {mine:.1f} |"
+                         + (f" {s['final_return']:.1f} |" if final else "")
+                         + f" {float('nan') if theirs is None else theirs:.1f} |")
+        if "iqm" in b:
+            lo, hi = b["iqm_ci"]
+            lines.append(f"\nIQM of `{b['row']}` at {b['at_step']} steps: {b['iqm']:.1f} [{lo:.1f}, {hi:.1f}].")
     return "\n".join(lines) + "\n"
 
 
@@ -169,8 +217,16 @@ def plot(row: str, r: dict, path: Path) -> None:
     for c in curves:
         ax.plot(c["eval_steps"], c["eval_returns"], color="C0", lw=0.7, alpha=0.35)
     mid, lo, hi = iqm_curve_band(np.array([c["eval_returns"][:n] for c in curves]))
-    ax.plot(steps, mid, color="C0", lw=2, label=f"IQM of {len(curves)} seeds (95% CI)")
+    ax.plot(steps, mid, color="C0", lw=2, label=f"{row}: {ROWS[row]['loop']} loop, IQM of {len(curves)} seeds (95% CI)")
     ax.fill_between(steps, lo, hi, color="C0", alpha=0.2)
+    if "beside" in r:
+        b = r["beside"]
+        other = [c for c in b["seeds"].values() if c["eval_steps"]]
+        m = min(len(c["eval_steps"]) for c in other)
+        mid, lo, hi = iqm_curve_band(np.array([c["eval_returns"][:m] for c in other]))
+        ax.plot(other[0]["eval_steps"][:m], mid, color="C1", lw=2, ls="--",
+                label=f"{b['row']}: {b['loop']} loop, IQM of {len(other)} seeds (95% CI)")
+        ax.fill_between(other[0]["eval_steps"][:m], lo, hi, color="C1", alpha=0.15)
     ax.axhline(r["threshold"], color="gray", ls="--", lw=0.8, label=f"threshold {r['threshold']:g}")
     ax.set(xlabel="environment steps", ylabel="deterministic evaluation return",
            title=f"{row}: {ROWS[row]['loop']} loop" + ("" if r["finished"] else f" (at {r['steps_so_far']} steps)"))
