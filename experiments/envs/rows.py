@@ -121,8 +121,9 @@ def row_summary(row: str) -> dict | None:
     summary = {"command": shlex.join(command(row)), "threshold": spec["threshold"], "finished": done,
                "steps_so_far": min((s["eval_steps"][-1] if s["eval_steps"] else 0) for s in seeds.values()),
                "seeds": seeds}
-    if "beside" in spec:
-        summary["beside"] = beside_summary(spec["beside"], summary["steps_so_far"])
+    other = spec.get("beside")
+    if other and (HERE / ROWS[other]["loop"] / ROWS[other]["dir"] / "summary.json").exists():
+        summary["beside"] = beside_summary(other, summary["steps_so_far"])
     timing = dirs[0] / "timing.json"
     if timing.exists():
         summary["timing"] = json.loads(timing.read_text())
