@@ -80,14 +80,13 @@ def host_env(steps: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def device_trainers(cfg, steps: int):
+def device_trainers(runner, steps: int):
     """name -> a timed call (env steps/s) of 1 and 4 runs' compiled ``advance``."""
     import jax
     import numpy as np
 
-    from ddpg_jax.ondevice import make_runner, seed_keys
+    from ddpg_jax.ondevice import seed_keys
 
-    runner = make_runner(cfg)
     out = {}
     for runs in (1, 4):
         init = jax.vmap(runner.init, in_axes=(0, None))
@@ -180,14 +179,13 @@ def matmul_ceiling(batch: int, length: int = 20):
     return timed
 
 
-def device_step_flops(cfg) -> float:
+def device_step_flops(runner) -> float:
     """XLA's FLOP count of one step of one run's device loop past ``learning_starts``
     (the environment, the frame and the update)."""
     import jax
 
-    from ddpg_jax.ondevice import make_runner, seed_keys
+    from ddpg_jax.ondevice import seed_keys
 
-    runner = make_runner(cfg)
     carry = jax.jit(jax.vmap(runner.init, in_axes=(0, None)))(seed_keys(range(1)), None)
     compiled = jax.jit(jax.vmap(lambda c: runner.advance(c, 1)[0])).lower(carry).compile()
     cost = compiled.cost_analysis()
@@ -227,9 +225,13 @@ def main() -> None:
     args = parser.parse_args()
     cfg = config(args.steps)
     t0 = time.perf_counter()
-    timers = {} if args.env_only else device_trainers(cfg, args.steps)
-    step_flops = None if args.env_only else device_step_flops(cfg)
+    timers, step_flops = {}, None
     if not args.env_only:
+        from ddpg_jax.ondevice import make_runner
+
+        runner = make_runner(cfg)
+        timers = device_trainers(runner, args.steps)
+        step_flops = device_step_flops(runner)
         timers["matmul_gflops"] = matmul_ceiling(cfg.batch_size)
     timers.update(device_envs(4 * args.steps))
     compile_s = time.perf_counter() - t0

@@ -122,7 +122,7 @@ def row_summary(row: str) -> dict | None:
                "steps_so_far": min((s["eval_steps"][-1] if s["eval_steps"] else 0) for s in seeds.values()),
                "seeds": seeds}
     other = spec.get("beside")
-    if other and (HERE / ROWS[other]["loop"] / ROWS[other]["dir"] / "summary.json").exists():
+    if other and (out_dir(other) / "summary.json").exists():
         summary["beside"] = beside_summary(other, summary["steps_so_far"])
     timing = dirs[0] / "timing.json"
     if timing.exists():
@@ -137,18 +137,26 @@ def row_summary(row: str) -> dict | None:
     return summary
 
 
+def out_dir(row: str) -> Path:
+    """Where ``summarize`` writes the row: experiments/envs/LOOP/DIR."""
+    return HERE / ROWS[row]["loop"] / ROWS[row]["dir"]
+
+
+def eval_at(curve: dict, step: int) -> float | None:
+    """A seed's evaluation return at ``step`` (None where it has none)."""
+    return dict(zip(curve["eval_steps"], curve["eval_returns"], strict=True)).get(step)
+
+
 def beside_summary(other: str, steps: int) -> dict:
     """The other row's evaluations up to ``steps``, from its committed summary.json (its run
     directories need not exist), with the IQM over its seeds of the evaluation at ``steps``."""
-    path = HERE / ROWS[other]["loop"] / ROWS[other]["dir"] / "summary.json"
-    seeds = json.loads(path.read_text())["seeds"]
+    seeds = json.loads((out_dir(other) / "summary.json").read_text())["seeds"]
     curves = {name: {"eval_steps": [t for t in s["eval_steps"] if t <= steps],
                      "eval_returns": [v for t, v in zip(s["eval_steps"], s["eval_returns"], strict=True)
                                       if t <= steps]} for name, s in seeds.items()}
-    at = {name: dict(zip(c["eval_steps"], c["eval_returns"], strict=True)).get(steps)
-          for name, c in curves.items()}
-    first = {name: next((t for t, v in zip(c["eval_steps"], c["eval_returns"], strict=True)
-                         if v >= ROWS[other]["threshold"]), None) for name, c in curves.items()}
+    at = {name: eval_at(c, steps) for name, c in curves.items()}
+    reached = {name: s["first_at_threshold"] for name, s in seeds.items()}
+    first = {name: f if f is not None and f <= steps else None for name, f in reached.items()}
     out = {"row": other, "loop": ROWS[other]["loop"], "at_step": steps, "seeds": curves, "at": at,
            "first_at_threshold": first}
     values = [v for v in at.values() if v is not None]
@@ -179,24 +187,19 @@ def table(row: str, r: dict) -> str:
         lines.append(f"No seed reached {r['threshold']:g}.")
     if "beside" in r:
         b = r["beside"]
-        mine_loop, theirs_loop = ROWS[row]["loop"], b["loop"]
+        mine, theirs, step = ROWS[row]["loop"], b["loop"], b["at_step"]
         final = all("final_return" in s for s in r["seeds"].values())
-        lines += ["", f"Beside it, `{b['row']}` ({theirs_loop} loop, the same seeds) at {b['at_step']} "
-                  "steps (a device row's evaluations during training run in its JAX environment, its "
-                  "final one in Gymnasium):", "",
-                  f"| seed | first ≥ {r['threshold']:g}, {mine_loop} | first ≥ {r['threshold']:g}, "
-                  f"{theirs_loop} | {mine_loop} at {b['at_step']} |"
-                  + (f" {mine_loop}, final (Gymnasium) |" if final else "")
-                  + f" {theirs_loop} at {b['at_step']} |", "|---|---:|---:|---:|" + ("---:|" if final else "")
-                  + "---:|"]
+        heads = [f"first ≥ {r['threshold']:g}, {mine}", f"first ≥ {r['threshold']:g}, {theirs}",
+                 f"{mine} at {step}", *([f"{mine}, final (Gymnasium)"] if final else []), f"{theirs} at {step}"]
+        lines += ["", f"Beside it, `{b['row']}` ({theirs} loop, the same seeds) at {step} steps (a device "
+                  "row's evaluations during training run in its JAX environment, its final one in "
+                  "Gymnasium):", "", "| seed | " + " | ".join(heads) + " |", "|---|" + "---:|" * len(heads)]
         for name, s in r["seeds"].items():
-            mine = dict(zip(s["eval_steps"], s["eval_returns"], strict=True)).get(b["at_step"], float("nan"))
-            theirs = b["at"].get(name)
-            firsts = [("never" if f is None else str(f)) for f in (s["first_at_threshold"],
-                                                                   b["first_at_threshold"].get(name))]
-            lines.append(f"| {name} | {firsts[0]} | {firsts[1]} | {mine:.1f} |"
-                         + (f" {s['final_return']:.1f} |" if final else "")
-                         + f" {float('nan') if theirs is None else theirs:.1f} |")
+            cells = ["never" if f is None else str(f)
+                     for f in (s["first_at_threshold"], b["first_at_threshold"].get(name))]
+            values = [eval_at(s, step), *([s["final_return"]] if final else []), b["at"].get(name)]
+            cells += [f"{float('nan') if v is None else v:.1f}" for v in values]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
         if "iqm" in b:
             lo, hi = b["iqm_ci"]
             lines.append(f"\nIQM of `{b['row']}` at {b['at_step']} steps: {b['iqm']:.1f} [{lo:.1f}, {hi:.1f}].")
@@ -244,7 +247,7 @@ def summarize(rows: list[str]) -> None:
         if r is None:
             print(f"{row}: no runs yet")
             continue
-        out = HERE / ROWS[row]["loop"] / ROWS[row]["dir"]
+        out = out_dir(row)
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(r, indent=1) + "\n")
         text = table(row, r)
