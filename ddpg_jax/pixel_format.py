@@ -3,13 +3,15 @@ builds them), in a module that imports nothing of the package, nor gymnasium: ``
 names a run's Gymnasium id and ``agent`` sizes its encoder from it.
 
 An observation is the last ``FRAMES`` rendered frames, grayscale, ``SIZE`` x ``SIZE``,
-flattened: ``[SIZE * SIZE * FRAMES]``.
+flattened: ``[SIZE * SIZE * FRAMES]``, each value a gray level ``l`` in 0..255 as
+``float32(l) / LEVELS``.
 """
 
 from __future__ import annotations
 
 SIZE = 84
 FRAMES = 3
+LEVELS = 255  # a frame's values are l / LEVELS for its gray levels l in 0..LEVELS
 NAMESPACE = "ddpg_jax"
 _SUFFIX = "-pixels"
 

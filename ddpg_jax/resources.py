@@ -46,12 +46,14 @@ def memory_parts(config: Config, obs_dim: int, act_dim: int, runs: int = 1, *,
         sizes = (n_in, *hidden, n_out)
         return sum(i * j + j for i, j in zip(sizes[:-1], sizes[1:], strict=True))
 
-    # Per slot: obs, action, reward, next_obs, terminated, episode_end, and for
-    # prioritized replay about 8/7 sum-tree nodes (rounded up to 2).
-    slot = 2 * o + a + 3 + 2 * (config.buffer == "prioritized")
+    # Bytes per slot: obs and next_obs (a pixel run's as 8-bit levels: replay.levels), and
+    # in float32 action, reward, terminated, episode_end, and for prioritized replay about
+    # 8/7 sum-tree nodes (rounded up to 2).
+    obs_bytes = 1 if config.pixels else 4
+    slot = 2 * o * obs_bytes + 4 * (a + 3 + 2 * (config.buffer == "prioritized"))
     carries = 3 if on_device else 1
     return {
-        "buffer_size": runs * carries * 4 * config.buffer_size * slot,
+        "buffer_size": runs * carries * config.buffer_size * slot,
         "hidden_sizes": runs * 4 * (8 + 4 * (carries - 1)) * (mlp(o, a) + mlp(o + a, 1)),
         "batch_size": runs * 4 * 12 * config.batch_size * (sum(hidden) + o + a),
     }

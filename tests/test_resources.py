@@ -33,6 +33,13 @@ def test_the_parts_by_hand_for_the_default_config_on_pendulum():
     assert memory_estimate(Config(), 3, 1, 8, on_device=True) == PROCESS_BYTES + sum(device.values())
 
 
+def test_a_pixel_run_counts_its_observations_as_levels():
+    """A pixel buffer keeps obs and next_obs as uint8 (``replay.levels``), the rest float32."""
+    obs_dim = 84 * 84 * 3
+    parts = memory_parts(Config(pixels=True, buffer_size=1000), obs_dim, 1, 4, on_device=True)
+    assert parts["buffer_size"] == 4 * 3 * 1000 * (2 * obs_dim + 4 * (1 + 3))
+
+
 def test_the_process_itself_counts_towards_the_budget():
     parts = memory_parts(Config(), 3, 1)
     available = int(sum(parts.values()) / 0.8) + 2**20  # the runs alone would fit

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 import jax.numpy as jnp
 
 from ddpg_jax.replay.base import Buffer
+from ddpg_jax.replay.levels import with_level_obs
 from ddpg_jax.replay.prioritized import make_prioritized_buffer
 from ddpg_jax.replay.uniform import make_uniform_buffer
 
@@ -19,11 +20,17 @@ def make_buffer(config: Config, dtype=jnp.float32, demo_size: int = 0) -> Buffer
     one-step transitions that samples ``config.n_step``-step transitions with
     ``config.gamma``; PER settings from ``config.per_*``. ``dtype`` is the float dtype of
     the run (the prioritized buffer keeps its priorities in it). ``demo_size`` slots at the
-front are kept for demonstrations (``Buffer.load_demos``; 0: none).
+    front are kept for demonstrations (``Buffer.load_demos``; 0: none). A pixel run's
+    buffer (``config.pixels``) stores its observations as 8-bit levels (``replay.levels``).
 
     Raises:
       ValueError: on an unknown ``config.buffer`` or invalid replay settings.
     """
+    buffer = _make_buffer(config, dtype, demo_size)
+    return with_level_obs(buffer, dtype) if config.pixels else buffer
+
+
+def _make_buffer(config: Config, dtype, demo_size: int) -> Buffer:
     if config.buffer == "uniform":
         return make_uniform_buffer(config.buffer_size, config.n_step, config.gamma, demo_size)
     if config.buffer == "prioritized":
