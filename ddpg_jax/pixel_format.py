@@ -16,6 +16,14 @@ NAMESPACE = "ddpg_jax"
 _SUFFIX = "-pixels"
 
 
+def level_values():
+    """``[LEVELS + 1]`` float32: each gray level's observation value, ``float32(l) / LEVELS``
+    (what the host path's division makes; the JAX renderer and the replay buffer read it)."""
+    import numpy as np  # here, so that importing this module imports nothing
+
+    return np.arange(LEVELS + 1, dtype=np.float32) / np.float32(LEVELS)
+
+
 def pixels_id(env_id: str) -> str:
     """The Gymnasium id of ``env_id`` seen through its frames (``Name-vN`` -> ``ddpg_jax/Name-pixels-vN``)."""
     name, sep, version = env_id.rpartition("-v")

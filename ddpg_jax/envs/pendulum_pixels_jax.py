@@ -7,10 +7,10 @@ with ``pendulum_render_jax`` (the rod at the new θ and the torque arrow of the 
 action, Gymnasium's ``last_u``) and pushes it onto the frame stack; a reset draws its
 frame without the arrow (Gymnasium's ``last_u`` is None then) and fills the stack with
 it. The observation is ``pixel_format``'s, as the host path makes it: the last ``FRAMES``
-grayscale ``SIZE`` x ``SIZE`` frames stacked on the last axis, flattened, in [0, 1]
-(each level ``l`` as ``float32(l) / 255``, taken from a table so that it is the host's
-division bit for bit). Evaluation metrics that read the observation do not apply, so it
-has none, as the host's pixel id.
+grayscale ``SIZE`` x ``SIZE`` frames stacked on the last axis, flattened, in [0, 1] (each
+level ``l`` as ``float32(l) / 255``, from ``pixel_format.level_values`` so that it is the
+host's division bit for bit). Evaluation metrics that read the observation do not apply,
+so it has none, as the host's pixel id.
 """
 
 from __future__ import annotations
@@ -19,12 +19,11 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ddpg_jax.envs.jax_env import JaxEnv, JaxEnvSpec
 from ddpg_jax.envs.pendulum_jax import MAX_TORQUE, PendulumState, eval_starts, make_pendulum
 from ddpg_jax.envs.pendulum_render_jax import make_renderer
-from ddpg_jax.pixel_format import FRAMES, SIZE, pixels_id
+from ddpg_jax.pixel_format import FRAMES, SIZE, level_values, pixels_id
 
 ENV_ID = pixels_id("Pendulum-v1")
 
@@ -52,7 +51,7 @@ def make_pendulum_pixels_env(dtype: Any = jnp.float32) -> JaxEnv:
     """
     pendulum = make_pendulum(dtype=dtype)
     frame = make_renderer(SIZE).frame
-    levels = jnp.asarray(np.arange(256, dtype=np.float32) / 255.0, dtype)
+    levels = jnp.asarray(level_values(), dtype)
 
     def observe(frames):
         return levels[frames].reshape(-1)

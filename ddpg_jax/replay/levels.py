@@ -12,16 +12,15 @@ items' ``obs`` and ``next_obs`` are stored as uint8 and its batches' are decoded
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
-from ddpg_jax.pixel_format import LEVELS
+from ddpg_jax.pixel_format import LEVELS, level_values
 from ddpg_jax.replay.base import Buffer, BufferSample, Transition
 
 
 def level_table(dtype) -> jnp.ndarray:
     """``[LEVELS + 1]``: the observation value of each level, ``float32(l) / LEVELS`` in
     ``dtype`` (what the environments make, then the run's dtype)."""
-    return jnp.asarray(np.arange(LEVELS + 1, dtype=np.float32) / np.float32(LEVELS), dtype)
+    return jnp.asarray(level_values(), dtype)
 
 
 def to_levels(x: jnp.ndarray) -> jnp.ndarray:
