@@ -25,16 +25,6 @@ TINY = Config(total_steps=300, hidden_sizes=(16, 16), buffer_size=1000, batch_si
 FILES = ("metrics.jsonl", "episodes.csv", "eval.json")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _compilation_cache(tmp_path_factory):
-    """A persistent XLA cache: runs of the same shapes in this file compile once."""
-    old = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-    yield
-    jax.config.update("jax_compilation_cache_dir", old)
-
-
 def _same_runs(a, b, names):
     for name in names:
         for f in FILES:

@@ -27,3 +27,23 @@ def test_an_unusable_cache_directory_is_a_warning_not_an_error(tmp_path):
     blocker.write_text("")
     with pytest.warns(UserWarning, match="cannot be created"):
         assert compile_cache.enable(blocker / "cache") is None
+
+
+class _Enabled(Exception):
+    pass
+
+
+@pytest.mark.parametrize("argv", [["parity", "--steps", "1"], ["robustness", "runs/a"], ["evaluate", "runs/a"]])
+def test_the_commands_that_compile_take_the_cache_flag(monkeypatch, argv):
+    from ddpg_jax.cli import main
+
+    seen = []
+
+    def enable(override=None):
+        seen.append(override)
+        raise _Enabled  # stop before the command's work: the flag reached the cache
+
+    monkeypatch.setattr(compile_cache, "enable", enable)
+    with pytest.raises(_Enabled):
+        main([*argv, "--compile-cache", "/some/dir"])
+    assert seen == ["/some/dir"]

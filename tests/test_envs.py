@@ -80,6 +80,7 @@ def test_bipedal_walker_smoke(tmp_path):
     _smoke("BipedalWalker-v3", tmp_path / "run")
 
 
+@pytest.mark.slow
 def test_a_bipedal_walker_episode_replays_exactly_in_a_fresh_environment():
     """A checkpoint of an opaque Box2D state replays the episode's reset and actions in a
     new environment (``env_snapshot`` with ``actions``). Box2D's results depend on its

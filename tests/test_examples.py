@@ -36,11 +36,13 @@ def test_train_one(tmp_path):
     assert (tmp_path / "runs" / "one" / "eval.json").exists()
 
 
+@pytest.mark.slow
 def test_many_seeds_plots_the_iqm_band_of_8_seeds(tmp_path):
     assert "over 8 seeds" in _run("many_seeds.py", tmp_path)
     assert (tmp_path / "band.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_small_sweep_runs_its_four_trials_and_reports(tmp_path):
     pytest.importorskip("optuna")
     out = _run("small_sweep.py", tmp_path)

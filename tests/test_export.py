@@ -25,7 +25,7 @@ TOLERANCE = 1e-6
 LOW, HIGH = np.array([-2.0]), np.array([2.0])  # Pendulum's torque
 TINY = ["--total-steps", "300", "--hidden-sizes", "16", "16", "--eval-every", "0",
         "--eval-episodes", "1", "--learning-starts", "64", "--batch-size", "32",
-        "--checkpoint-every", "100", "--no-progress", "--compile-cache", "off"]
+        "--checkpoint-every", "100", "--no-progress"]
 
 
 def _require(name: str, variable: str):

@@ -46,16 +46,6 @@ TINY = Config(total_steps=600, hidden_sizes=(32, 32), buffer_size=2000, batch_si
 SEEDS = [0, 1]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _compilation_cache(tmp_path_factory):
-    """A persistent XLA cache: runs of the same shapes in this file compile once."""
-    old = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-    yield
-    jax.config.update("jax_compilation_cache_dir", old)
-
-
 def _leaves_equal(a, b):
     return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
 
@@ -287,6 +277,8 @@ def test_buffers_and_n_step(changes):
 def test_sharded_runs_axis_in_subprocess():
     code = (
         "import jax, numpy as np\n"
+        "from ddpg_jax import compile_cache\n"
+        "compile_cache.enable()  # the worker's cache, as the CLI uses it\n"
         "from ddpg_jax.config import Config\n"
         "from ddpg_jax.ondevice import train, train_many, seed_keys, runs_sharding\n"
         "cfg = Config(total_steps=200, hidden_sizes=(16, 16), buffer_size=500, batch_size=16,"

@@ -141,8 +141,8 @@ def test_the_matmul_convolutions_are_the_convolutions(dtype):
     with jax.enable_x64(dtype == "float64"):
         x = jax.random.uniform(jax.random.PRNGKey(1), (2, OBS), jnp.dtype(dtype))
         conv, mm = Encoder(SIZE, FRAMES), Encoder(SIZE, FRAMES, matmul_convs=True)
-        params = conv.init(jax.random.PRNGKey(0), x)
-        same = mm.init(jax.random.PRNGKey(0), x)  # same parameters, same initial values
+        params = jax.jit(conv.init)(jax.random.PRNGKey(0), x)
+        same = jax.jit(mm.init)(jax.random.PRNGKey(0), x)  # same parameters, same initial values
         assert jax.tree.structure(params) == jax.tree.structure(same)
         assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(same), strict=True))
 
@@ -150,8 +150,9 @@ def test_the_matmul_convolutions_are_the_convolutions(dtype):
             return lambda p: jnp.sum(enc.apply(p, x) ** 2)
 
         tol = 1e-5 if dtype == "float32" else 1e-12
-        np.testing.assert_allclose(mm.apply(params, x), conv.apply(params, x), rtol=tol, atol=tol)
-        grads = jax.grad(loss(mm))(params), jax.grad(loss(conv))(params)
+        # Jitted, as training runs them: op by op, each small operation compiles on its own.
+        np.testing.assert_allclose(jax.jit(mm.apply)(params, x), jax.jit(conv.apply)(params, x), rtol=tol, atol=tol)
+        grads = jax.jit(jax.grad(loss(mm)))(params), jax.jit(jax.grad(loss(conv)))(params)
         for got, want in zip(*map(jax.tree.leaves, grads), strict=True):
             scale = max(1.0, float(jnp.max(jnp.abs(want))))
             assert float(jnp.max(jnp.abs(got - want))) <= tol * scale

@@ -169,6 +169,7 @@ def test_auto_trains_on_the_device_exactly_the_configs_with_a_jax_environment():
     assert _on_device(Config(env_id="HalfCheetah-v5")) == ("HalfCheetah-v5" in JAX_ENVS)
 
 
+@pytest.mark.slow
 def test_two_workers_on_sqlite_finish_every_trial_exactly_once(tmp_path):
     _, trained, _ = _two_workers(tmp_path, [])
     _exactly_once(trained, _study(f"sqlite:///{tmp_path / 'out' / 'study.db'}", "grid"), 6)
@@ -244,8 +245,9 @@ DEVICE_BASE = "eval_every = 0\ncheckpoint_every = 1000\neval_episodes = 1\n"
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_in_a_batchs_last_segment_stops_the_sweep_and_a_rerun_finishes(tmp_path, signum):
-    path = sweep_file(tmp_path / "g.toml", DEVICE_SWEEP, "actor_lr = [1e-4, 2e-4, 3e-4, 4e-4]\n",
-                      DEVICE_BASE)
+    # One batch of two trials: the rerun finishes the batch the signal stopped (a sweep that
+    # goes on to untouched trials after a stop is the killed-worker test's).
+    path = sweep_file(tmp_path / "g.toml", DEVICE_SWEEP, "actor_lr = [1e-4, 2e-4]\n", DEVICE_BASE)
     out = tmp_path / "out"
     # SIGINT as from a terminal, even where this test runs with it ignored (a background job).
     worker = _cli("sweep", str(path), "--dir", str(out), "--no-progress",
@@ -271,9 +273,9 @@ def test_a_signal_in_a_batchs_last_segment_stops_the_sweep_and_a_rerun_finishes(
     again = _cli("sweep", str(path), "--dir", str(out), "--no-progress")
     _, err = again.communicate(timeout=600)
     assert again.returncode == 0, err
-    assert sorted(_trained(err)) == [0, 1, 2, 3], err  # each remaining trial once
+    assert sorted(_trained(err)) == [0, 1], err  # the stopped batch, once
     study = _study(f"sqlite:///{out / 'study.db'}", "g")
-    assert sorted(t.number for t in study.get_trials() if t.value is not None) == [0, 1, 2, 3]
+    assert sorted(t.number for t in study.get_trials() if t.value is not None) == [0, 1]
 
 
 @pytest.mark.slow
@@ -293,7 +295,7 @@ def test_a_trial_that_raises_is_recorded_as_failed_and_the_sweep_goes_on(tmp_pat
 def test_a_small_sweep_runs_end_to_end_on_the_device_with_its_report(tmp_path, capsys):
     path = sweep_file(tmp_path / "small.toml", 'total_steps = 2000\nseeds = "0-1"\nbatch_trials = 4\n',
                       "actor_lr = [1e-4, 3e-4]\ncritic_lr = [1e-3, 3e-4]\n",
-                      "eval_every = 1000\neval_episodes = 2\n")
+                      "eval_every = 1000\neval_episodes = 2\nhidden_sizes = [32, 32]\nbatch_size = 32\n")
     out = tmp_path / "out"
     assert main(["sweep", str(path), "--dir", str(out), "--no-progress"]) == 0
     assert "4 trials complete, 0 failed" in capsys.readouterr().out

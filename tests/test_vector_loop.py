@@ -174,6 +174,7 @@ def test_a_run_env_snapshots_a_readable_state_itself_and_replays_only_an_opaque_
             assert np.array_equal(restore_env(make_env(env_id)[0], snap, seed=0), obs)
 
 
+@pytest.mark.slow
 def test_an_opaque_environment_checkpoints_mid_episode_and_resumes_bitwise(tmp_path):
     base = CASES[EARLY_ID].replace(env_id=OPAQUE_ID, total_steps=100, eval_every=50, checkpoint_every=35)
     configs, names = combinations(base, [0, 1], {})

@@ -12,6 +12,10 @@ from ddpg_jax.cli.args import COMMANDS, _Parser
 from ddpg_jax.config import Config
 
 
+def _cache_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
+
+
 def _evaluate(argv: list[str]) -> int:
     parser = _Parser(prog="ddpg-jax evaluate", description=COMMANDS["evaluate"] + "; it only reads the run directory")
     parser.add_argument("run_dir", type=Path, help="a run directory written by `ddpg-jax train`")
@@ -21,7 +25,7 @@ def _evaluate(argv: list[str]) -> int:
     parser.add_argument("--save-transitions", type=Path, default=None, metavar="FILE", help="also write the episodes' transitions (obs, action in [-1, 1], reward, next_obs, terminated, truncated) to this .npz: demonstrations for ddpg-jax train --demos FILE")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--checkpoint", type=Path, default=None, help="evaluate this checkpoint of the run (default: its newest)")
-    parser.add_argument("--compile-cache", default=None, metavar="DIR|off", help="JAX's persistent compilation cache (default: $DDPG_JAX_CACHE_DIR, else ~/.cache/ddpg_jax/jax-compilation-cache)")
+    _cache_flag(parser)
     args = parser.parse_args(argv)
     from ddpg_jax.run_evaluation import evaluate_run
 
@@ -93,9 +97,11 @@ def _robustness(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="where to write (default: RUN_DIR/robustness for one run, robustness/ beside the first run for several)")
     parser.add_argument("--gymnasium", action="store_true", help="evaluate in Gymnasium with wrappers even on a JAX environment (default: off)")
     parser.add_argument("--json", action="store_true", help="print robustness.json's contents instead of the table")
+    _cache_flag(parser)
     args = parser.parse_args(argv)
     from ddpg_jax.robustness import evaluate_robustness
 
+    compile_cache.enable(args.compile_cache)
     result = evaluate_robustness(args.run_dirs, args.grid, episodes=args.episodes, out=args.out,
                                  gymnasium=args.gymnasium)
     table = result.pop("table")
@@ -121,6 +127,7 @@ def _parity(argv: list[str]) -> int:
     parser.add_argument("--buffer", choices=["uniform", "prioritized"], default=None, help="replay buffer of both implementations (default: the config's)")
     parser.add_argument("--n-step", type=int, default=None, help="n of the n-step returns (default: the config's)")
     parser.add_argument("--json", action="store_true", help="print the differences as JSON")
+    _cache_flag(parser)
     args = parser.parse_args(argv)
     if args.steps < 1:
         raise ValueError(f"steps={args.steps!r} is invalid; allowed: an integer >= 1")
@@ -128,6 +135,7 @@ def _parity(argv: list[str]) -> int:
         raise ValueError(f"run={args.run!r} is invalid; allowed: an integer >= 0")
     from ddpg_jax.parity import format_report, run_parity
 
+    compile_cache.enable(args.compile_cache)
     config = Config.from_file(args.config) if args.config else Config()
     overrides = {"buffer": args.buffer, "n_step": args.n_step}
     config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
