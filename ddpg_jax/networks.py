@@ -125,9 +125,15 @@ class MatmulConv(nn.Module):
 
 class Encoder(nn.Module):
     """The pixel encoder (the DQN/DrQ torso): ``[..., size * size * frames]`` flat images
-    -> convolutions 32-8/4, 64-4/2, 64-3/1 (ReLU, no padding) -> dense -> tanh features
-    ``[..., features]``. Layers ``conv1..conv3`` and ``fc``. ``matmul_convs``: the
-    convolutions as ``MatmulConv`` (same parameters; the on-device loop's choice)."""
+    -> convolutions 32-8/4, 64-4/2, 64-3/1 (ReLU, no padding) -> dense -> LayerNorm -> tanh
+    features ``[..., features]``. Layers ``conv1..conv3``, ``fc`` and ``ln``.
+    ``matmul_convs``: the convolutions as ``MatmulConv`` (same parameters; the on-device
+    loop's choice).
+
+    The LayerNorm is SAC-AE's and DrQ's (``nn.LayerNorm`` before the tanh, torch's epsilon
+    1e-5). Without it the critic's gradient grows the dense layer's outputs to the scale of
+    the returns: in Pendulum from pixels every feature sat at +-1 on every frame by 12 500
+    steps, so the actor and the critic saw the same input whatever the frame."""
 
     size: int
     frames: int
@@ -144,6 +150,7 @@ class Encoder(nn.Module):
                             param_dtype=x.dtype, name=f"conv{i + 1}"))
             x = nn.relu(conv(x))
         x = Linear(self.features, name="fc")(x.reshape((x.shape[0], -1)))
+        x = nn.LayerNorm(epsilon=1e-5, dtype=x.dtype, param_dtype=x.dtype, name="ln")(x)
         return jnp.tanh(x).reshape((*lead, self.features))
 
 

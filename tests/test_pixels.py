@@ -51,7 +51,7 @@ def test_encoder_is_shared_and_learns_from_the_critic():
     agent = make_agent(config, OBS, 1)
     state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     assert "encoder" in state.critic_params and "encoder" not in state.actor_params
-    assert sorted(state.critic_params["encoder"]) == ["conv1", "conv2", "conv3", "fc"]
+    assert sorted(state.critic_params["encoder"]) == ["conv1", "conv2", "conv3", "fc", "ln"]
     batch = _batch()
     new, info = jax.jit(agent.update)(jax.random.PRNGKey(1), state, batch)
     assert np.isfinite(float(info.critic_loss)) and np.isfinite(float(info.actor_loss))
@@ -132,6 +132,24 @@ def test_rendering_frames_prints_no_display_warning():
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == f"({OBS},)"
     assert "XDG_RUNTIME_DIR" not in r.stderr
+
+
+def test_the_encoders_features_do_not_saturate_when_its_dense_layer_grows():
+    """The LayerNorm before the tanh: scaled by 100 (as training had grown it without the
+    norm, to a mean |pre-tanh| of 57), the dense layer gives the same features, which still
+    differ from frame to frame."""
+    from ddpg_jax.networks import Encoder
+
+    frames = jax.random.uniform(jax.random.PRNGKey(1), (4, OBS))
+    encoder = Encoder(SIZE, FRAMES)
+    params = jax.jit(encoder.init)(jax.random.PRNGKey(0), frames)
+    grown = jax.tree.map(lambda x: x, params)
+    grown["params"]["fc"] = jax.tree.map(lambda x: 100.0 * x, params["params"]["fc"])
+    apply = jax.jit(encoder.apply)
+    features, grown_features = np.asarray(apply(params, frames)), np.asarray(apply(grown, frames))
+    np.testing.assert_allclose(grown_features, features, atol=1e-4)
+    assert np.mean(np.abs(grown_features) > 0.99) < 0.05
+    assert float(grown_features.std(axis=0).mean()) > 0.1
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
