@@ -132,7 +132,7 @@ class Encoder(nn.Module):
 
     The LayerNorm is SAC-AE's and DrQ's (``nn.LayerNorm`` before the tanh, torch's epsilon
     1e-5). Without it the critic's gradient grows the dense layer's outputs to the scale of
-    the returns: in Pendulum from pixels every feature sat at +-1 on every frame by 12 500
+    the returns: in Pendulum from pixels every feature sat at +-1 on every frame by 15 000
     steps, so the actor and the critic saw the same input whatever the frame."""
 
     size: int

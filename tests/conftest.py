@@ -20,9 +20,6 @@ settings.load_profile("default")
 # turns it off): a second run of the suite loads most executables instead of compiling.
 from ddpg_jax import compile_cache  # noqa: E402
 
-# Under pytest-xdist (`-n 2`) each worker keeps a cache directory of its own: JAX writes an
-# entry in place, and a worker must not read one that the other is still writing. The
-# variable is inherited by the CLI subprocesses the tests start.
 # JAX puts a GPU autotuning directory under the cache directory into every compile's
 # options, and so into every cache key: the same program would have another key in each
 # worker's directory. On the CPU that directory is unused; without it a key is the
@@ -31,6 +28,10 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES", "none")  # the s
 import jax  # noqa: E402
 
 jax.config.update("jax_persistent_cache_enable_xla_caches", os.environ["JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES"])
+
+# Under pytest-xdist (`-n 2`) each worker keeps a cache directory of its own: JAX writes an
+# entry in place, and a worker must not read one that the other is still writing. The
+# variable is inherited by the CLI subprocesses the tests start.
 _worker, _cache = os.environ.get("PYTEST_XDIST_WORKER"), compile_cache.cache_dir()
 if _worker and _cache is not None:
     os.environ[compile_cache.ENV_VAR] = str(_cache / f"pytest-{_worker}")

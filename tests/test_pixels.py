@@ -143,8 +143,7 @@ def test_the_encoders_features_do_not_saturate_when_its_dense_layer_grows():
     frames = jax.random.uniform(jax.random.PRNGKey(1), (4, OBS))
     encoder = Encoder(SIZE, FRAMES)
     params = jax.jit(encoder.init)(jax.random.PRNGKey(0), frames)
-    grown = jax.tree.map(lambda x: x, params)
-    grown["params"]["fc"] = jax.tree.map(lambda x: 100.0 * x, params["params"]["fc"])
+    grown = {"params": {**params["params"], "fc": jax.tree.map(lambda x: 100.0 * x, params["params"]["fc"])}}
     apply = jax.jit(encoder.apply)
     features, grown_features = np.asarray(apply(params, frames)), np.asarray(apply(grown, frames))
     np.testing.assert_allclose(grown_features, features, atol=1e-4)
