@@ -109,6 +109,114 @@ def test_every_study_call_through_a_retrying_storage_rides_out_lost_connections(
         plain.get_trials()
 
 
+class _Clock:
+    """``time`` for ``retry``: each sleep moves the clock on, so a window runs out at once."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+
+
+def test_a_storage_call_inside_another_fails_through_and_the_outer_one_retries(monkeypatch):
+    import sqlalchemy
+
+    from ddpg_jax.sweep import retry as retry_module
+
+    monkeypatch.setattr(retry_module, "time", _Clock())
+    retry = Retry("sqlite:///s.db", seconds=60)
+    calls = {"outer": 0, "inner": 0}
+
+    class Session:  # as SQLAlchemy's: a connection lost inside it leaves it unusable
+        broken = False
+
+    @retry.wrap
+    def inner(session):  # Optuna builds each trial inside the session of the query that read it
+        calls["inner"] += 1
+        if session.broken:
+            raise sqlalchemy.exc.PendingRollbackError("Can't reconnect until invalid transaction is rolled back")
+        if calls["inner"] == 1:
+            session.broken = True
+            raise _lost()
+        return "trial"
+
+    @retry.wrap
+    def outer():  # a session of its own on each call
+        calls["outer"] += 1
+        return inner(Session())
+
+    assert outer() == "trial"
+    assert calls == {"outer": 2, "inner": 2}, "the inner call retried on its broken session"
+    calls.update(outer=0, inner=0)  # the next call is an outermost one again
+    assert outer() == "trial" and calls == {"outer": 2, "inner": 2}
+
+
+def test_a_tell_whose_reply_was_lost_is_not_told_twice(tmp_path, monkeypatch):
+    import types
+
+    import optuna
+    from optuna.trial import TrialState
+
+    from ddpg_jax.sweep.retry import retrying
+    from ddpg_jax.sweep.worker import Worker
+
+    monkeypatch.setattr(time, "sleep", lambda s: None)
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    storage = open_storage(url)
+    stored, lose = storage.set_trial_state_values, [0]
+
+    def set_then_lose(self, *args, **kwargs):  # the commit lands; its reply does not
+        done = stored(*args, **kwargs)
+        if lose[0]:
+            lose[0] -= 1
+            raise _lost()
+        return done
+
+    storage.set_trial_state_values = types.MethodType(set_then_lose, storage)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(storage=retrying(storage, Retry(url, seconds=60)), study_name="s")
+    worker = types.SimpleNamespace(study=study)
+    for value, state in ((1.5, None), (None, TrialState.FAIL)):
+        trial, lose[0] = study.ask(), 1
+        Worker._tell(worker, trial, value, state=state)
+        assert lose[0] == 0
+        kept = optuna.load_study(storage=open_storage(url), study_name="s").trials[trial.number]
+        assert kept.state == (state or TrialState.COMPLETE) and kept.value == value
+    trial = study.ask()  # finished by another with another value: a conflict, not a lost reply
+    open_storage(url).set_trial_state_values(trial._trial_id, TrialState.COMPLETE, [9.0])
+    with pytest.raises((optuna.exceptions.UpdateFinishedTrialError, ValueError, RuntimeError)):
+        Worker._tell(worker, trial, 1.5)
+
+
+def test_a_claim_whose_reply_was_lost_is_still_this_workers(tmp_path, monkeypatch):
+    from ddpg_jax.sweep.storage import Claims
+
+    monkeypatch.setattr(time, "sleep", lambda s: None)
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    storage, lose = open_storage(url), [0]
+    retry = Retry(url, seconds=60)
+
+    def lossy(fn):  # each statement commits; the first reply is lost
+        def run():
+            out = fn()
+            if lose[0]:
+                lose[0] -= 1
+                raise _lost()
+            return out
+
+        return retry(run)
+
+    a, b = Claims(storage, "s", retry=lossy), Claims(storage, "s", retry=lossy)
+    lose[0] = 1
+    assert a.claim_new(0) and a.mine == {0: 0} and lose[0] == 0, "its own landed claim was refused"
+    lose[0] = 1
+    assert not b.claim_new(0) and b.mine == {}, "another worker's claim was taken"
+
+
 class Relay:
     """A TCP relay on a loopback port to ``upstream``; ``stop`` cuts every connection."""
 

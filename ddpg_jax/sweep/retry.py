@@ -5,14 +5,19 @@ Every storage call a worker makes goes through a ``Retry``: an error of the conn
 its ``StorageInternalError``) is retried with a growing pause, for at most
 ``retry_seconds`` (``$DDPG_JAX_STORAGE_RETRY_SECONDS``, default 300) from the first
 failure; then the worker stops with ``StorageUnavailable``, one line that names the storage
-and what to do. Nothing is lost: a trial whose result could not be stored stays claimed
-and unfinished, and the next worker trains it again.
+and what to do. Only the outermost storage call retries: a call made inside another
+(Optuna's RDBStorage builds each trial inside the session of the query that read it) fails
+through to it, whose session is rolled back and whose retry starts clean; retried in place,
+it would reuse the broken session until the window ran out. Nothing is lost: a trial whose
+result could not be stored stays claimed and unfinished, and the next worker trains it
+again.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -68,8 +73,18 @@ class Retry:
         self.url = url
         self.seconds = retry_seconds() if seconds is None else seconds
         self.log = log or (lambda text: None)
+        self._inside = threading.local()  # this thread is in a retried call already
 
     def __call__(self, fn: Callable[..., Any], *args, **kwargs) -> Any:
+        if getattr(self._inside, "call", False):
+            return fn(*args, **kwargs)  # nested: the outermost call retries, from a clean session
+        self._inside.call = True
+        try:
+            return self._retried(fn, *args, **kwargs)
+        finally:
+            self._inside.call = False
+
+    def _retried(self, fn: Callable[..., Any], *args, **kwargs) -> Any:
         start, pause = None, FIRST_PAUSE
         while True:
             try:
@@ -111,8 +126,9 @@ def retrying(storage, retry: Retry):
     """``storage`` (Optuna's RDBStorage) with each of its methods that opens a session of
     its own retried. Optuna's cache in front of an RDBStorage calls some of its private
     methods too, so those are wrapped as well; a method that is handed a session is not (a
-    retry on a broken session cannot succeed). The instance keeps its class, so Optuna
-    still puts that cache in front of it."""
+    retry on a broken session cannot succeed), and one called inside another wrapped
+    method does not retry on its own (``Retry`` retries the outermost call only). The
+    instance keeps its class, so Optuna still puts that cache in front of it."""
     import inspect
 
     for name in dir(storage):

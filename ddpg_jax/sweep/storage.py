@@ -267,10 +267,15 @@ class Claims:
         """Claims an unclaimed trial: True for exactly one worker."""
         import sqlalchemy as sa
 
+        t = _CLAIMS.table
         try:
-            self._execute(sa.insert(_CLAIMS.table).values(**self._row(trial, 0)))
+            self._execute(sa.insert(t).values(**self._row(trial, 0)))
         except sa.exc.IntegrityError:
-            return False
+            # Taken; by this worker itself where a lost connection hid its insert's commit
+            # and the retried insert found the row.
+            row = self._execute(sa.select(t).where(t.c.study == self.study, t.c.trial == trial), first=True)
+            if row is None or row.worker != self.worker:
+                return False
         self.mine[trial] = 0
         return True
 

@@ -198,8 +198,22 @@ class Worker:
         _write_summary(self.sweep_dir, summary)
         for key in ("per_seed", "std", "ci95", "batch"):
             trial.set_user_attr(key, summary[key])
-        self.study.tell(trial, mean)
+        self._tell(trial, mean)
         self.claims.finish(trial.number)
+
+    def _tell(self, trial, value: float | None = None, state=None) -> None:
+        """``study.tell``, where a connection lost as the tell committed is no error: the
+        retried tell finds the trial finished, by this worker (it alone holds the claim),
+        as it was told."""
+        import optuna
+        from optuna.trial import TrialState
+
+        try:
+            self.study.tell(trial, value, state=state)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            stored = self.study._storage.get_trial(trial._trial_id)
+            if stored.state != (state or TrialState.COMPLETE) or (value is not None and stored.value != value):
+                raise
 
     def fail(self, trial, error: Exception) -> None:
         from optuna.trial import TrialState
@@ -210,7 +224,7 @@ class Worker:
                    "seeds": list(self.spec.seeds), "error": message}
         _write_summary(self.sweep_dir, summary)
         trial.set_user_attr("error", message)
-        self.study.tell(trial, state=TrialState.FAIL)
+        self._tell(trial, state=TrialState.FAIL)
         self.claims.finish(trial.number)
 
     def report_progress(self) -> None:
