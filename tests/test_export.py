@@ -18,10 +18,12 @@ import pytest
 from ddpg_jax.cli import main
 from ddpg_jax.envs import scale_action
 
-# Within 1e-6 of the JAX actor's output a in [-1, 1] (an environment action's error divided
-# by the half range). In float32 this is near the floor: on the batch-norm actor, the JAX
-# actor itself, eager against jit, differs by about 1e-6.
-TOLERANCE = 1e-6
+# Within 4e-6 of the JAX actor's output a in [-1, 1] (an environment action's error divided
+# by the half range): about twice float32's floor. Each float32 form of the batch-norm actor
+# (JAX, NumPy, ONNX) is within 2e-6 of the float64 forward pass of the same weights, and
+# two of them differ by up to 2.2e-6 on a CPU with AVX-512 (under 1e-6 on one with AVX2
+# only); a batch-norm epsilon off by a tenth is already 1e-5 away.
+TOLERANCE = 4e-6
 LOW, HIGH = np.array([-2.0]), np.array([2.0])  # Pendulum's torque
 TINY = ["--total-steps", "300", "--hidden-sizes", "16", "16", "--eval-every", "0",
         "--eval-episodes", "1", "--learning-starts", "64", "--batch-size", "32",
