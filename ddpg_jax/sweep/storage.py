@@ -263,17 +263,23 @@ class Claims:
 
         return self.retry(run)
 
+    def _claim_row(self, trial: int):
+        """The claims table's row of ``trial`` in this study, or None."""
+        import sqlalchemy as sa
+
+        t = _CLAIMS.table
+        return self._execute(sa.select(t).where(t.c.study == self.study, t.c.trial == trial), first=True)
+
     def claim_new(self, trial: int) -> bool:
         """Claims an unclaimed trial: True for exactly one worker."""
         import sqlalchemy as sa
 
-        t = _CLAIMS.table
         try:
-            self._execute(sa.insert(t).values(**self._row(trial, 0)))
+            self._execute(sa.insert(_CLAIMS.table).values(**self._row(trial, 0)))
         except sa.exc.IntegrityError:
             # Taken; by this worker itself where a lost connection hid its insert's commit
             # and the retried insert found the row.
-            row = self._execute(sa.select(t).where(t.c.study == self.study, t.c.trial == trial), first=True)
+            row = self._claim_row(trial)
             if row is None or row.worker != self.worker:
                 return False
         self.mine[trial] = 0
@@ -284,7 +290,7 @@ class Claims:
         import sqlalchemy as sa
 
         t = _CLAIMS.table
-        row = self._execute(sa.select(t).where(t.c.study == self.study, t.c.trial == trial), first=True)
+        row = self._claim_row(trial)
         if row is None or row.done or not self._gone(row):
             return False
         new = self._row(trial, row.attempt + 1)
